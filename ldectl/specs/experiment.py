@@ -1,0 +1,100 @@
+"""Experiment specs: what to train (algorithm and its hyperparameters), where, for how long.
+
+The scenario and formation are given by shipped name, by path, or inline. The
+algorithm is a discriminated union on ``kind``; each variant carries its own
+hyperparameters with the paper's table-2 values as defaults.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Union
+
+from pydantic import Field, model_validator
+
+from ldectl.specs.base import SpecModel, VersionedSpec
+from ldectl.specs.formation import FormationSpec
+from ldectl.specs.scenario import ScenarioSpec
+
+
+class _OffPolicySpec(SpecModel):
+    """Hyperparameters shared by the MADDPG family (paper table 2)."""
+
+    gamma: float = Field(default=0.95, gt=0.0, le=1.0, description="Discount γ (paper).")
+    tau: float = Field(default=0.01, gt=0.0, le=1.0, description="Soft target update rate τ (paper).")
+    lr_actor: float = Field(default=1e-4, gt=0.0, description="Actor learning rate (paper).")
+    lr_critic: float = Field(default=1e-3, gt=0.0, description="Global and local critic learning rate (paper).")
+    batch_size: int = Field(default=512, ge=1, description="Minibatch size in transitions (paper).")
+    buffer_size: int = Field(default=1_000_000, ge=1, description="Replay capacity in transitions (paper).")
+    actor_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Actor MLP widths (paper).")
+    critic_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Critic MLP widths (ours).")
+    embed_dim: int = Field(default=64, ge=1, description="Embedding size d_z (ours).")
+    max_grad_norm: float | None = Field(default=10.0, gt=0.0, description="Gradient norm clip; null disables it (ours).")
+
+
+class LdeMaddpgSpec(_OffPolicySpec):
+    """LDE-MADDPG: GAT encoder, dual global/local critic (paper §III)."""
+
+    kind: Literal["lde-maddpg"] = "lde-maddpg"
+    gat_layers: int = Field(default=2, ge=1, le=8, description="Graph-attention layers L (ours).")
+    gat_heads: int = Field(default=4, ge=1, le=16, description="Attention heads per layer (ours).")
+    global_critic: Literal["set", "concat"] = Field(default="set", description="`set` works for any N (ours); `concat` is paper eq. 11–12.")
+    beta: float = Field(default=0.3, ge=0.0, description="Weight β of the local critic in the actor gradient (paper eq. 22).")
+    lam: float = Field(default=1.0, ge=0.0, description="Weight λ of the local critic loss (ours, eq. 3).")
+
+
+class GatMaddpgSpec(LdeMaddpgSpec):
+    """GAT-MADDPG: the GAT encoder with the global critic only (β = 0, λ = 0)."""
+
+    kind: Literal["gat-maddpg"] = "gat-maddpg"  # type: ignore[assignment]
+    beta: float = Field(default=0.0, ge=0.0, le=0.0, description="No local critic: β is 0.")
+    lam: float = Field(default=0.0, ge=0.0, le=0.0, description="No local critic: λ is 0.")
+
+
+class MaddpgSpec(_OffPolicySpec):
+    """MADDPG: padded flat observation, MLP encoder, one concat global critic."""
+
+    kind: Literal["maddpg"] = "maddpg"
+
+
+AlgorithmSpec = Annotated[Union[LdeMaddpgSpec, GatMaddpgSpec, MaddpgSpec], Field(discriminator="kind")]
+
+
+class BudgetSpec(SpecModel):
+    """How long to train: environment steps (per environment slot, summed over the batch) or episodes."""
+
+    steps: int | None = Field(default=None, ge=1, description="Total environment steps (frames) over all parallel environments.")
+    episodes: int | None = Field(default=None, ge=1, description="Total finished episodes over all parallel environments.")
+
+    @model_validator(mode="after")
+    def _one(self) -> BudgetSpec:
+        if self.steps is not None and self.episodes is not None:
+            raise ValueError("give `steps` or `episodes`, not both")
+        return self
+
+
+class TrainingSpec(SpecModel):
+    """Loop settings of the trainer (ours: the paper is silent on these)."""
+
+    num_envs: int = Field(default=64, ge=1, description="Parallel environments B in the batched world.")
+    warmup_steps: int = Field(default=2_000, ge=0, description="Frames of uniform random actions before learning starts.")
+    updates_per_step: float = Field(default=0.25, gt=0.0, description="Gradient updates per batched environment step (update-to-data ratio × B).")
+    noise_start: float = Field(default=0.3, ge=0.0, description="Gaussian exploration noise std at the start, as a fraction of v_max.")
+    noise_end: float = Field(default=0.05, ge=0.0, description="Noise std after decay, fraction of v_max.")
+    noise_decay_steps: int = Field(default=100_000, ge=1, description="Frames over which the noise decays linearly.")
+    eval_every: int = Field(default=20_000, ge=1, description="Frames between held-out evaluations.")
+    eval_episodes: int = Field(default=32, ge=1, description="Episodes per held-out evaluation.")
+    eval_seed: int = Field(default=1_000_000, ge=0, description="First seed of held-out evaluation episodes (never used for training).")
+    checkpoint_every: int = Field(default=50_000, ge=1, description="Frames between `last` checkpoints.")
+
+
+class ExperimentSpec(VersionedSpec):
+    """A training experiment: scenario, formation, algorithm, budget, seed."""
+
+    name: str | None = Field(default=None, description="Label for the run (`--name` overrides).")
+    scenario: str | ScenarioSpec = Field(default="s7", description="Shipped scenario name, a path to a YAML file, or an inline scenario.")
+    formation: str | FormationSpec = Field(default="diamond-9", description="Shipped formation name, a path, or an inline formation.")
+    algorithm: AlgorithmSpec = Field(default_factory=LdeMaddpgSpec, description="Algorithm and its hyperparameters.")
+    budget: BudgetSpec = Field(default_factory=lambda: BudgetSpec(steps=300_000), description="Training budget.")
+    training: TrainingSpec = Field(default_factory=TrainingSpec, description="Trainer loop settings.")
+    seed: int = Field(default=0, ge=0, description="Seed of everything random in training.")
+    device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Where tensors live; auto picks CUDA when present.")

@@ -1,0 +1,297 @@
+"""Scenario specs: the airspace, the drones, the obstacles, the reward and the rules.
+
+Two kinds share every world field: ``fixed`` scenarios list their obstacles
+(the paper's s1–s8 and our s9); ``random`` scenarios draw 1–4 moving obstacles
+in the corridor between spawn and goal from a seed (SPEC §5).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Union
+
+import numpy as np
+from pydantic import Field, TypeAdapter, model_validator
+
+from ldectl.specs.base import SpecModel, Vec3, VersionedSpec
+from ldectl.specs.obstacles import MOTION_KINDS, ObstacleSpec
+
+REWARD_TERMS = ("global", "collision", "obstacle", "boundary", "arrival")
+# Paper table 5: which terms each ablation preset keeps.
+REWARD_PRESETS: dict[str, tuple[str, ...]] = {
+    "A": ("global", "obstacle", "boundary", "arrival", "collision"),
+    "B": ("global", "boundary", "arrival", "collision"),
+    "C": ("global", "arrival", "collision"),
+    "D": ("global", "collision"),
+    "E": ("global",),
+}
+
+
+class AirspaceSpec(SpecModel):
+    """The box Ω the swarm must stay in."""
+
+    low: Vec3 = Field(default=(0.0, 0.0, 0.0), description="Lower corner of Ω in metres (paper).")
+    high: Vec3 = Field(default=(150.0, 150.0, 150.0), description="Upper corner of Ω in metres (paper).")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> AirspaceSpec:
+        if any(h <= lo for lo, h in zip(self.low, self.high)):
+            raise ValueError(f"high {list(self.high)} must exceed low {list(self.low)} on every axis")
+        return self
+
+    def contains(self, p: np.ndarray) -> np.ndarray:
+        """Whether points ``(..., 3)`` lie inside Ω."""
+        lo, hi = np.asarray(self.low), np.asarray(self.high)
+        return np.all((p >= lo) & (p <= hi), axis=-1)
+
+
+class DroneSpec(SpecModel):
+    """Drone body, speed limit, sensing and action space."""
+
+    v_max: float = Field(default=10.0, gt=0.0, description="Speed limit in m/s (paper).")
+    v_min: float = Field(default=0.0, ge=0.0, description="Lower bound of each axis in the `box` action space (paper; 0 allows hovering).")
+    body_radius: float = Field(default=0.25, gt=0.0, description="Body radius r_d in metres (paper).")
+    collision_distance: float = Field(default=0.5, gt=0.0, description="Two drones closer than this collide, metres (paper).")
+    safe_distance: float = Field(default=2.0, gt=0.0, description="d_safe of the collision penalty, metres (paper eq. 26).")
+    sense_radius: float = Field(default=10.0, gt=0.0, description="Sensing radius r_sense in metres (paper).")
+    action_space: Literal["ball", "box"] = Field(
+        default="ball",
+        description="`ball`: clip the velocity norm to v_max (ours); `box`: clip each axis to [v_min, v_max] (paper eq. 19).",
+    )
+    action_dims: Literal[2, 3] = Field(
+        default=3, description="3: full 3-D velocity; 2: planar, each drone held at its slot altitude (ours)."
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> DroneSpec:
+        if self.v_min > self.v_max:
+            raise ValueError(f"v_min {self.v_min} exceeds v_max {self.v_max}")
+        return self
+
+
+class ObservationSpec(SpecModel):
+    """How much each drone sees and how features are scaled before the network."""
+
+    max_neighbours: int = Field(default=8, ge=0, le=64, description="K_max: nearest neighbours observed (ours).")
+    max_obstacles: int = Field(default=4, ge=0, le=64, description="M_max: nearest obstacles observed (ours).")
+    position_scale: float = Field(default=10.0, gt=0.0, description="Relative positions are divided by this (r_sense, ours).")
+    velocity_scale: float = Field(default=10.0, gt=0.0, description="Velocities are divided by this (v_max, ours).")
+
+
+class SpawnSpec(SpecModel):
+    """Where the swarm starts: a compact grid next to the start point, at rest (ours)."""
+
+    origin: Vec3 = Field(default=(0.0, 0.0, 0.0), description="Start point, metres.")
+    margin: float = Field(default=1.0, ge=0.0, description="Offset of the grid's first corner from the start point along x and y, metres.")
+    altitude: float = Field(default=1.0, description="Height of the grid above the start point, metres.")
+    spacing: float = Field(default=3.0, gt=0.0, description="Grid spacing, metres.")
+    jitter: float = Field(default=0.5, ge=0.0, description="Seeded uniform jitter per axis (x, y), at most this many metres.")
+
+    def grid(self, n: int) -> np.ndarray:
+        """Spawn positions ``(n, 3)`` before jitter."""
+        cols = max(1, math.ceil(math.sqrt(n)))
+        k = np.arange(n)
+        x = self.margin + (k % cols) * self.spacing
+        y = self.margin + (k // cols) * self.spacing
+        z = np.full(n, self.altitude)
+        return np.asarray(self.origin) + np.stack([x, y, z], axis=1)
+
+
+class RewardSpec(SpecModel):
+    """Hierarchical reward (paper eq. 24–29); the constants the paper leaves open are ours."""
+
+    preset: Literal["A", "B", "C", "D", "E"] | None = Field(
+        default="A", description="Ablation preset of paper table 5; `terms` overrides it."
+    )
+    terms: list[Literal["global", "collision", "obstacle", "boundary", "arrival"]] | None = Field(
+        default=None, description="Explicit set of enabled terms (instead of a preset)."
+    )
+    w_global: float = Field(default=0.6, description="Weight of the global formation term (paper).")
+    w_collision: float = Field(default=0.8, description="Weight of the drone-drone collision term (paper).")
+    w_obstacle: float = Field(default=0.7, description="Weight of the obstacle term (paper).")
+    w_boundary: float = Field(default=0.3, description="Weight of the boundary term (paper).")
+    w_arrival: float = Field(default=1.0, description="Weight of the arrival term (paper).")
+    collision_penalty: float = Field(default=2.0, ge=0.0, description="C_c: penalty while another drone is within d_safe (ours).")
+    obstacle_penalty: float = Field(default=2.0, ge=0.0, description="C_o: scale of the Gaussian obstacle penalty (ours).")
+    boundary_penalty: float = Field(default=2.0, ge=0.0, description="C_b: penalty while outside Ω (ours).")
+    arrival_reward: float = Field(default=1.0, ge=0.0, description="R_t: reward while within ε of the slot (ours).")
+    obstacle_sigma: float = Field(default=2.0, gt=0.0, description="σ of the obstacle penalty over surface distance, metres (ours; the paper's 0.8 m trigger distance is allowed).")
+    arrival_radius: float = Field(default=0.3, gt=0.0, description="ε: a drone within this distance of its slot has arrived, metres (paper).")
+    length_scale: float | None = Field(
+        default=None, gt=0.0, description="L of the global term, metres; default: the initial mean distance to the slots (ours)."
+    )
+
+    @model_validator(mode="after")
+    def _preset_or_terms(self) -> RewardSpec:
+        if self.terms is not None and self.preset not in (None, "A"):
+            raise ValueError("give either `preset` or `terms`, not both")
+        if self.terms is not None and len(set(self.terms)) != len(self.terms):
+            raise ValueError(f"terms {self.terms} repeat an entry")
+        return self
+
+    def enabled_terms(self) -> tuple[str, ...]:
+        """The reward terms this spec switches on, in REWARD_TERMS order."""
+        chosen = set(self.terms) if self.terms is not None else set(REWARD_PRESETS[self.preset or "A"])
+        return tuple(t for t in REWARD_TERMS if t in chosen)
+
+
+class EnergySpec(SpecModel):
+    """Rotary-wing propulsion power model (Zeng, Xu and Zhang 2019) with a 2 kg drone's parameters."""
+
+    model: Literal["zeng2019-2kg"] = Field(default="zeng2019-2kg", description="Name of the energy model; results always name it.")
+    profile_drag: float = Field(default=0.012, gt=0.0, description="δ, blade profile drag coefficient.")
+    air_density: float = Field(default=1.225, gt=0.0, description="ρ, kg/m³.")
+    rotor_solidity: float = Field(default=0.05, gt=0.0, description="s.")
+    rotor_area: float = Field(default=0.503, gt=0.0, description="A, m².")
+    blade_angular_velocity: float = Field(default=300.0, gt=0.0, description="Ω, rad/s.")
+    rotor_radius: float = Field(default=0.4, gt=0.0, description="R, m.")
+    induced_correction: float = Field(default=0.1, ge=0.0, description="k, incremental induced power correction.")
+    weight: float = Field(default=20.0, gt=0.0, description="W, N.")
+    fuselage_drag_ratio: float = Field(default=0.6, ge=0.0, description="d₀.")
+
+    @property
+    def tip_speed(self) -> float:
+        """U_tip = Ω·R, m/s."""
+        return self.blade_angular_velocity * self.rotor_radius
+
+    @property
+    def blade_profile_power(self) -> float:
+        """P₀ = δ/8 · ρ s A Ω³ R³, W."""
+        return self.profile_drag / 8.0 * self.air_density * self.rotor_solidity * self.rotor_area * self.tip_speed**3
+
+    @property
+    def induced_power(self) -> float:
+        """P_i = (1 + k) W^1.5 / √(2ρA), W."""
+        return (1.0 + self.induced_correction) * self.weight**1.5 / math.sqrt(2.0 * self.air_density * self.rotor_area)
+
+    @property
+    def hover_induced_velocity(self) -> float:
+        """v₀ = √(W / 2ρA), m/s."""
+        return math.sqrt(self.weight / (2.0 * self.air_density * self.rotor_area))
+
+    def power(self, horizontal_speed: float, climb_rate: float = 0.0) -> float:
+        """P(V) in watts plus W·max(v_z, 0) for climbing (scalar reference version)."""
+        v, v0 = horizontal_speed, self.hover_induced_velocity
+        blade = self.blade_profile_power * (1.0 + 3.0 * v * v / self.tip_speed**2)
+        induced = self.induced_power * math.sqrt(math.sqrt(1.0 + v**4 / (4.0 * v0**4)) - v * v / (2.0 * v0 * v0))
+        parasite = 0.5 * self.fuselage_drag_ratio * self.air_density * self.rotor_solidity * self.rotor_area * v**3
+        return blade + induced + parasite + self.weight * max(climb_rate, 0.0)
+
+
+class EpisodeSpec(SpecModel):
+    """Time step and episode end."""
+
+    dt: float = Field(default=0.1, gt=0.0, description="Time step in seconds (paper).")
+    t_max: float = Field(default=40.0, gt=0.0, description="Episode limit in seconds (paper: 40 s = 400 steps).")
+    hold_time: float = Field(default=1.0, ge=0.0, description="The episode ends early once every drone has held its slot this long, seconds (ours).")
+    end_when_held: bool = Field(default=True, description="End early when the whole swarm has held its slots for `hold_time`.")
+
+    @property
+    def max_steps(self) -> int:
+        return int(round(self.t_max / self.dt))
+
+    @property
+    def hold_steps(self) -> int:
+        return int(round(self.hold_time / self.dt))
+
+
+class _WorldFields(VersionedSpec):
+    """Fields every scenario kind has."""
+
+    name: str | None = Field(default=None, description="Display name (files shipped with ldectl set it).")
+    description: str | None = Field(default=None, description="Free text shown by `scenarios show`.")
+    airspace: AirspaceSpec = Field(default_factory=AirspaceSpec, description="The airspace box Ω.")
+    episode: EpisodeSpec = Field(default_factory=EpisodeSpec, description="Time step and episode end.")
+    drone: DroneSpec = Field(default_factory=DroneSpec, description="Drone body, limits and sensing.")
+    observation: ObservationSpec = Field(default_factory=ObservationSpec, description="Observation sizes and scales.")
+    spawn: SpawnSpec = Field(default_factory=SpawnSpec, description="Start grid.")
+    goal: Vec3 = Field(default=(60.0, 60.0, 120.0), description="Formation centre p_goal, metres (ours: the paper gives none).")
+    slot_assignment: Literal["hungarian", "fixed"] = Field(
+        default="hungarian", description="`hungarian`: min total squared distance (ours); `fixed`: drone i → slot i (paper)."
+    )
+    reward: RewardSpec = Field(default_factory=RewardSpec, description="Reward terms, weights and constants.")
+    energy: EnergySpec = Field(default_factory=EnergySpec, description="Energy model for the energy metric.")
+
+    @model_validator(mode="after")
+    def _goal_inside(self) -> _WorldFields:
+        if not self.airspace.contains(np.asarray(self.goal)):
+            raise ValueError(
+                f"goal {list(self.goal)} lies outside the airspace {list(self.airspace.low)}–{list(self.airspace.high)}; move it inside"
+            )
+        if not self.airspace.contains(np.asarray(self.spawn.origin) + [self.spawn.margin, self.spawn.margin, self.spawn.altitude]):
+            raise ValueError("the spawn grid's first corner lies outside the airspace; change spawn.origin or spawn.altitude")
+        return self
+
+
+class FixedScenarioSpec(_WorldFields):
+    """A scenario with a fixed list of obstacles."""
+
+    kind: Literal["fixed"] = Field(default="fixed", description="Scenario kind.")
+    obstacles: list[ObstacleSpec] = Field(default_factory=list, max_length=256, description="Spherical obstacles.")
+
+    @model_validator(mode="after")
+    def _obstacles_placed(self) -> FixedScenarioSpec:
+        origin = np.asarray(self.spawn.origin) + [self.spawn.margin, self.spawn.margin, self.spawn.altitude]
+        for k, ob in enumerate(self.obstacles):
+            if not self.airspace.contains(np.asarray(ob.position)):
+                raise ValueError(
+                    f"obstacles.{k}: position {list(ob.position)} lies outside the airspace "
+                    f"{list(self.airspace.low)}–{list(self.airspace.high)}"
+                )
+            if np.linalg.norm(origin - np.asarray(ob.position)) < ob.radius + self.drone.body_radius:
+                raise ValueError(f"obstacles.{k}: the obstacle covers the spawn point {origin.tolist()}; move it")
+        return self
+
+
+class RandomObstaclesSpec(SpecModel):
+    """Parameters of the random-scenario generator (SPEC §5)."""
+
+    count_min: int = Field(default=1, ge=0, le=64, description="Fewest obstacles per scenario.")
+    count_max: int = Field(default=4, ge=0, le=64, description="Most obstacles per scenario.")
+    radius: float = Field(default=5.0, gt=0.0, description="Obstacle radius, metres.")
+    corridor_start: float = Field(default=0.25, ge=0.0, le=1.0, description="Nearest fraction of the spawn→goal segment used.")
+    corridor_end: float = Field(default=0.75, ge=0.0, le=1.0, description="Farthest fraction of the spawn→goal segment used.")
+    lateral_max: float = Field(default=10.0, ge=0.0, description="Largest offset from the segment, metres.")
+    min_gap: float = Field(default=1.0, ge=0.0, description="Smallest surface gap between two obstacles, metres (ours).")
+    speed_min: float = Field(default=0.3, ge=0.0, description="Slowest moving obstacle, m/s (ours).")
+    speed_max: float = Field(default=1.5, ge=0.0, description="Fastest obstacle, m/s (paper's dynamic obstacle limit).")
+    motion_kinds: list[Literal["static", "linear", "harmonic", "circular", "random_walk"]] = Field(
+        default_factory=lambda: list(MOTION_KINDS), min_length=1, description="Motion kinds to draw from, uniformly."
+    )
+    amplitude_min: float = Field(default=2.0, gt=0.0, description="Smallest harmonic amplitude / circle radius, metres.")
+    amplitude_max: float = Field(default=8.0, gt=0.0, description="Largest harmonic amplitude / circle radius, metres.")
+    turn_probability: float = Field(default=0.5, ge=0.0, le=1.0, description="Heading change probability of random walks.")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> RandomObstaclesSpec:
+        for lo, hi, what in (
+            (self.count_min, self.count_max, "count"),
+            (self.corridor_start, self.corridor_end, "corridor"),
+            (self.speed_min, self.speed_max, "speed"),
+            (self.amplitude_min, self.amplitude_max, "amplitude"),
+        ):
+            if lo > hi:
+                raise ValueError(f"{what}: minimum {lo} exceeds maximum {hi}")
+        return self
+
+
+class RandomScenarioSpec(_WorldFields):
+    """Scenarios drawn from a seed: 1–4 obstacles in the spawn→goal corridor, any motion kind."""
+
+    kind: Literal["random"] = Field(description="Scenario kind.")
+    generator: RandomObstaclesSpec = Field(default_factory=RandomObstaclesSpec, description="Generator parameters.")
+
+
+def _scenario_kind(v: object) -> str:
+    if isinstance(v, dict):
+        return str(v.get("kind", "fixed"))
+    return str(getattr(v, "kind", "fixed"))
+
+
+from pydantic import Discriminator, Tag  # noqa: E402
+
+ScenarioSpec = Annotated[
+    Union[Annotated[FixedScenarioSpec, Tag("fixed")], Annotated[RandomScenarioSpec, Tag("random")]],
+    Discriminator(_scenario_kind),
+]
+scenario_adapter: TypeAdapter[ScenarioSpec] = TypeAdapter(ScenarioSpec)
