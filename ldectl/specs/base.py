@@ -1,4 +1,5 @@
-"""The base every spec model shares: strict keys, a version, small vector types."""
+"""The base every spec model shares: strict keys, finite numbers, a version, small vector types,
+and :class:`FieldError` for validators that blame one field of their model."""
 
 from __future__ import annotations
 
@@ -14,10 +15,24 @@ Vec3 = Annotated[
 ]
 
 
-class SpecModel(BaseModel):
-    """Strict model: unknown keys are errors, values are validated on assignment."""
+class FieldError(ValueError):
+    """Raised by a model validator to blame one field (``path``, relative to the model).
 
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+    Pydantic reports a model validator's error at the model itself; the loader
+    (``specs.loading.validation_error``) appends ``path`` so the user reads
+    ``obstacles.0.position`` instead of the top level.
+    """
+
+    def __init__(self, path: str | int | tuple[str | int, ...], message: str) -> None:
+        self.path: tuple[str | int, ...] = path if isinstance(path, tuple) else (path,)
+        self.message = message
+        super().__init__(message)
+
+
+class SpecModel(BaseModel):
+    """Strict model: unknown keys are errors, numbers are finite, values are validated on assignment."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False, allow_inf_nan=False)
 
 
 class VersionedSpec(SpecModel):

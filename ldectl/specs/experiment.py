@@ -73,18 +73,48 @@ class BudgetSpec(SpecModel):
 
 
 class TrainingSpec(SpecModel):
-    """Loop settings of the trainer (ours: the paper is silent on these)."""
+    """Loop settings of the trainer (all ours: the paper is silent on these).
 
-    num_envs: int = Field(default=64, ge=1, description="Parallel environments B in the batched world.")
-    warmup_steps: int = Field(default=2_000, ge=0, description="Frames of uniform random actions before learning starts.")
-    updates_per_step: float = Field(default=0.25, gt=0.0, description="Gradient updates per batched environment step (update-to-data ratio × B).")
-    noise_start: float = Field(default=0.3, ge=0.0, description="Gaussian exploration noise std at the start, as a fraction of v_max.")
-    noise_end: float = Field(default=0.05, ge=0.0, description="Noise std after decay, fraction of v_max.")
-    noise_decay_steps: int = Field(default=100_000, ge=1, description="Frames over which the noise decays linearly.")
-    eval_every: int = Field(default=20_000, ge=1, description="Frames between held-out evaluations.")
-    eval_episodes: int = Field(default=32, ge=1, description="Episodes per held-out evaluation.")
-    eval_seed: int = Field(default=1_000_000, ge=0, description="First seed of held-out evaluation episodes (never used for training).")
-    checkpoint_every: int = Field(default=50_000, ge=1, description="Frames between `last` checkpoints.")
+    A *frame* is one environment step of one of the ``num_envs`` parallel
+    environments; one batched step of the world is ``num_envs`` frames.
+    """
+
+    num_envs: int = Field(default=64, ge=1, description="Parallel environments B in the batched world (ours).")
+    warmup_steps: int = Field(default=2_000, ge=0, description="Frames of uniform random actions before learning starts (ours).")
+    updates_per_step: float = Field(
+        default=0.25,
+        gt=0.0,
+        description="Gradient updates per batched environment step, i.e. update-to-data ratio × B; fractions accumulate (ours).",
+    )
+    noise_start: float = Field(default=0.3, ge=0.0, description="Gaussian exploration noise std at the start, as a fraction of v_max (ours).")
+    noise_end: float = Field(default=0.05, ge=0.0, description="Noise std after decay, fraction of v_max (ours).")
+    noise_decay_steps: int = Field(default=100_000, ge=1, description="Frames over which the noise decays linearly (ours).")
+    eval_every: int = Field(default=20_000, ge=1, description="Frames between held-out evaluations (ours).")
+    eval_episodes: int = Field(default=32, ge=1, description="Episodes per held-out evaluation, run as one batch (ours).")
+    eval_seed: int = Field(
+        default=1_000_000,
+        ge=0,
+        description="Held-out evaluation i uses episode seed eval_seed + i; below train_seed_offset, so never a training seed (ours).",
+    )
+    checkpoint_every: int = Field(default=50_000, ge=1, description="Frames between `last` checkpoints (ours).")
+    log_every: int = Field(default=5_000, ge=1, description="Frames between `update` records (mean losses) in metrics.jsonl (ours).")
+    keep_checkpoints: int = Field(
+        default=2, ge=1, description="Newest checkpoint files kept besides `best`; older ones are pruned once a new one verifies (ours)."
+    )
+    train_seed_offset: int = Field(
+        default=2**40,
+        ge=0,
+        description="Training episode k of an experiment with seed s uses episode seed train_seed_offset + s·2^32 + k (ours).",
+    )
+
+    @model_validator(mode="after")
+    def _seeds_apart(self) -> TrainingSpec:
+        if self.eval_seed + self.eval_episodes > self.train_seed_offset:
+            raise ValueError(
+                f"eval seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1} reach train_seed_offset "
+                f"{self.train_seed_offset}; lower eval_seed or raise train_seed_offset"
+            )
+        return self
 
 
 class ExperimentSpec(VersionedSpec):

@@ -14,8 +14,9 @@ from typing import Annotated, Literal, Union
 
 import numpy as np
 from pydantic import Field, TypeAdapter, model_validator
+from scipy.spatial import cKDTree
 
-from ldectl.specs.base import Vec3, VersionedSpec
+from ldectl.specs.base import FieldError, Vec3, VersionedSpec
 
 _ROW_STEP = math.sqrt(3.0) / 2.0  # rows of a triangular lattice sit this far apart per unit spacing
 
@@ -44,7 +45,11 @@ class _FormationBase(VersionedSpec):
 
     def slot_offsets(self) -> np.ndarray:
         """Slot offsets ``(N, 3)`` in metres, centred on the formation centre."""
-        uv = self.pattern().astype(np.float64)
+        with np.errstate(over="ignore", invalid="ignore"):  # absurd sizes give inf/nan, rejected by _slots_apart
+            return self._place(self.pattern().astype(np.float64))
+
+    def _place(self, uv: np.ndarray) -> np.ndarray:
+        """Centre the pattern ``(N, 2)`` (or explicit points ``(N, 3)``), lay it in its plane, yaw it."""
         if uv.shape[1] == 3:  # explicit 3-D points are used as given (after centring)
             xyz = uv - uv.mean(axis=0)
         else:
@@ -66,9 +71,9 @@ class _FormationBase(VersionedSpec):
         offsets = self.slot_offsets()
         if len(offsets) < 2:
             return math.inf
-        d = np.linalg.norm(offsets[:, None, :] - offsets[None, :, :], axis=-1)
-        d[np.diag_indices(len(offsets))] = np.inf
-        return float(d.min())
+        # nearest-neighbour query: the pairwise matrix of a 64 x 64 grid would take 400 MB
+        dist, _ = cKDTree(offsets).query(offsets, k=2)
+        return float(dist[:, 1].min())
 
     @model_validator(mode="after")
     def _slots_apart(self) -> _FormationBase:
@@ -77,10 +82,15 @@ class _FormationBase(VersionedSpec):
         from ldectl.specs.scenario import DroneSpec
 
         limit = DroneSpec.model_fields["collision_distance"].default
-        if self.min_slot_distance() < limit:
-            raise ValueError(
-                f"slots {self.min_slot_distance():.3g} m apart overlap: two drones closer than the "
-                f"collision distance {limit} m collide; spread the slots or raise spacing"
+        blamed = "points" if "points" in type(self).model_fields else "spacing"
+        if not np.isfinite(self.slot_offsets()).all():
+            raise FieldError(blamed, "slot offsets overflow (not finite numbers); the formation is far too large: lower its size")
+        closest = self.min_slot_distance()
+        if closest < limit:
+            raise FieldError(
+                blamed,
+                f"slots {closest:.3g} m apart overlap: two drones closer than the "
+                f"collision distance {limit} m collide; spread the slots or raise spacing",
             )
         return self
 

@@ -13,7 +13,7 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import Field, TypeAdapter, model_validator
 
-from ldectl.specs.base import SpecModel, Vec3, VersionedSpec
+from ldectl.specs.base import FieldError, SpecModel, Vec3, VersionedSpec
 from ldectl.specs.obstacles import MOTION_KINDS, ObstacleSpec
 
 REWARD_TERMS = ("global", "collision", "obstacle", "boundary", "arrival")
@@ -36,7 +36,7 @@ class AirspaceSpec(SpecModel):
     @model_validator(mode="after")
     def _ordered(self) -> AirspaceSpec:
         if any(h <= lo for lo, h in zip(self.low, self.high)):
-            raise ValueError(f"high {list(self.high)} must exceed low {list(self.low)} on every axis")
+            raise FieldError("high", f"high {list(self.high)} must exceed low {list(self.low)} on every axis")
         return self
 
     def contains(self, p: np.ndarray) -> np.ndarray:
@@ -65,7 +65,7 @@ class DroneSpec(SpecModel):
     @model_validator(mode="after")
     def _consistent(self) -> DroneSpec:
         if self.v_min > self.v_max:
-            raise ValueError(f"v_min {self.v_min} exceeds v_max {self.v_max}")
+            raise FieldError("v_min", f"v_min {self.v_min} exceeds v_max {self.v_max}")
         return self
 
 
@@ -82,10 +82,14 @@ class SpawnSpec(SpecModel):
     """Where the swarm starts: a compact grid next to the start point, at rest (ours)."""
 
     origin: Vec3 = Field(default=(0.0, 0.0, 0.0), description="Start point, metres.")
-    margin: float = Field(default=1.0, ge=0.0, description="Offset of the grid's first corner from the start point along x and y, metres.")
-    altitude: float = Field(default=1.0, description="Height of the grid above the start point, metres.")
-    spacing: float = Field(default=3.0, gt=0.0, description="Grid spacing, metres.")
-    jitter: float = Field(default=0.5, ge=0.0, description="Seeded uniform jitter per axis (x, y), at most this many metres.")
+    margin: float = Field(
+        default=1.0, ge=0.0, description="Offset of the grid's first corner from the start point along x and y, metres (ours)."
+    )
+    altitude: float = Field(default=1.0, description="Height of the grid above the start point, metres (ours).")
+    spacing: float = Field(default=3.0, gt=0.0, description="Grid spacing, metres (ours).")
+    jitter: float = Field(
+        default=0.5, ge=0.0, description="Seeded uniform jitter per axis (x, y), at most this many metres (ours)."
+    )
 
     def grid(self, n: int) -> np.ndarray:
         """Spawn positions ``(n, 3)`` before jitter."""
@@ -124,9 +128,9 @@ class RewardSpec(SpecModel):
     @model_validator(mode="after")
     def _preset_or_terms(self) -> RewardSpec:
         if self.terms is not None and self.preset not in (None, "A"):
-            raise ValueError("give either `preset` or `terms`, not both")
+            raise FieldError("terms", "give either `preset` or `terms`, not both")
         if self.terms is not None and len(set(self.terms)) != len(self.terms):
-            raise ValueError(f"terms {self.terms} repeat an entry")
+            raise FieldError("terms", f"terms {self.terms} repeat an entry")
         return self
 
     def enabled_terms(self) -> tuple[str, ...]:
@@ -184,7 +188,9 @@ class EpisodeSpec(SpecModel):
     dt: float = Field(default=0.1, gt=0.0, description="Time step in seconds (paper).")
     t_max: float = Field(default=40.0, gt=0.0, description="Episode limit in seconds (paper: 40 s = 400 steps).")
     hold_time: float = Field(default=1.0, ge=0.0, description="The episode ends early once every drone has held its slot this long, seconds (ours).")
-    end_when_held: bool = Field(default=True, description="End early when the whole swarm has held its slots for `hold_time`.")
+    end_when_held: bool = Field(
+        default=True, description="End early when the whole swarm has held its slots for `hold_time` (ours)."
+    )
 
     @property
     def max_steps(self) -> int:
@@ -215,11 +221,16 @@ class _WorldFields(VersionedSpec):
     @model_validator(mode="after")
     def _goal_inside(self) -> _WorldFields:
         if not self.airspace.contains(np.asarray(self.goal)):
-            raise ValueError(
-                f"goal {list(self.goal)} lies outside the airspace {list(self.airspace.low)}–{list(self.airspace.high)}; move it inside"
+            raise FieldError(
+                "goal",
+                f"goal {list(self.goal)} lies outside the airspace "
+                f"{list(self.airspace.low)}–{list(self.airspace.high)}; move it inside",
             )
         if not self.airspace.contains(np.asarray(self.spawn.origin) + [self.spawn.margin, self.spawn.margin, self.spawn.altitude]):
-            raise ValueError("the spawn grid's first corner lies outside the airspace; change spawn.origin or spawn.altitude")
+            raise FieldError(
+                ("spawn", "origin"),
+                "the spawn grid's first corner lies outside the airspace; change spawn.origin or spawn.altitude",
+            )
         return self
 
 
@@ -234,12 +245,13 @@ class FixedScenarioSpec(_WorldFields):
         origin = np.asarray(self.spawn.origin) + [self.spawn.margin, self.spawn.margin, self.spawn.altitude]
         for k, ob in enumerate(self.obstacles):
             if not self.airspace.contains(np.asarray(ob.position)):
-                raise ValueError(
-                    f"obstacles.{k}: position {list(ob.position)} lies outside the airspace "
-                    f"{list(self.airspace.low)}–{list(self.airspace.high)}"
+                raise FieldError(
+                    ("obstacles", k, "position"),
+                    f"position {list(ob.position)} lies outside the airspace "
+                    f"{list(self.airspace.low)}–{list(self.airspace.high)}; move the obstacle inside",
                 )
             if np.linalg.norm(origin - np.asarray(ob.position)) < ob.radius + self.drone.body_radius:
-                raise ValueError(f"obstacles.{k}: the obstacle covers the spawn point {origin.tolist()}; move it")
+                raise FieldError(("obstacles", k, "position"), f"the obstacle covers the spawn point {origin.tolist()}; move it")
         return self
 
 
@@ -265,13 +277,13 @@ class RandomObstaclesSpec(SpecModel):
     @model_validator(mode="after")
     def _ranges(self) -> RandomObstaclesSpec:
         for lo, hi, what in (
-            (self.count_min, self.count_max, "count"),
-            (self.corridor_start, self.corridor_end, "corridor"),
-            (self.speed_min, self.speed_max, "speed"),
-            (self.amplitude_min, self.amplitude_max, "amplitude"),
+            (self.count_min, self.count_max, "count_min"),
+            (self.corridor_start, self.corridor_end, "corridor_start"),
+            (self.speed_min, self.speed_max, "speed_min"),
+            (self.amplitude_min, self.amplitude_max, "amplitude_min"),
         ):
             if lo > hi:
-                raise ValueError(f"{what}: minimum {lo} exceeds maximum {hi}")
+                raise FieldError(what, f"minimum {lo} exceeds maximum {hi}")
         return self
 
 
