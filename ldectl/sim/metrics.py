@@ -1,0 +1,239 @@
+"""Per-episode metrics of SPEC §9, accumulated inside the batched step.
+
+:class:`EpisodeRecorder` keeps one set of accumulators per environment
+(tensors with the environment dimension last, like the step's
+:class:`~ldectl.sim.observe.Geometry`) and updates them from the quantities
+the step has already computed (distances, velocities, rewards), so metrics
+cost a few element-wise operations per step and no host synchronisation.
+:meth:`EpisodeRecorder.finished` turns them into per-episode values.
+
+Conventions (ours where SPEC §9 is silent):
+
+- Metrics cover the states after each step (t = dt, 2·dt, …); the spawn state
+  is not a collision or an encounter.
+- Once an environment's episode has ended its accumulators freeze, so
+  stepping a finished environment (before the caller resets it) changes no
+  metric.
+- Energy integrates ``P(v)·dt`` over the steps up to and including the one in
+  which the drone first comes within ε of its slot (all steps if it never
+  does); the velocity of a step is the one commanded for it.
+- An encounter of drone i with obstacle k starts at the step in which k's
+  surface comes within r_sense of drone i (it was not sensed in the previous
+  state) while i has not yet arrived; the reference direction is i's velocity
+  in that step. It is answered at the first later step whose velocity differs
+  in direction by more than ``response_angle_deg``, or that starts from or comes
+  to a stop (speed ≤ ``STOP_SPEED``); response time = steps between the two · dt.
+  An obstacle re-entering while its encounter is pending does not start a new one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ldectl.sim.energy import PowerModel
+from ldectl.sim.observe import Geometry
+
+# Per-episode keys, SPEC §9 (in that order); `steps` and `seed` come along in every record.
+METRIC_KEYS: tuple[str, ...] = (
+    "collision_rate",
+    "drone_collision_rate",
+    "obstacle_collision_rate",
+    "episode_collision",
+    "completion_rate",
+    "mission_success",
+    "timeout_rate",
+    "flight_time_s",
+    "arrival_time_s",
+    "energy_kj",
+    "swarm_energy_kj",
+    "response_time_s",
+    "unanswered_encounters",
+    "formation_error_m",
+    "min_separation_m",
+    "min_clearance_m",
+    "path_length_m",
+    "boundary_violation_rate",
+    "episode_reward",
+)
+RECORD_KEYS: tuple[str, ...] = METRIC_KEYS + ("steps", "seed")
+# Name of each per-episode key once averaged over episodes.
+AGGREGATE_NAMES: dict[str, str] = {
+    k: {"episode_collision": "episode_collision_rate", "mission_success": "mission_success_rate"}.get(k, k) for k in METRIC_KEYS
+}
+
+STOP_SPEED = 1e-6  # m/s: below this a drone has no direction (a start or a stop counts as a response)
+
+
+class EpisodeRecorder:
+    """Accumulators of B episodes of N drones among M obstacles, environment dimension last
+    (per-drone state (N, B), per drone–obstacle pair (M, N, B)) like :class:`~ldectl.sim.observe.Geometry`."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        num_agents: int,
+        num_obstacles: int,
+        *,
+        dt: float,
+        collision_distance: float,
+        body_radius: float,
+        power: PowerModel,
+        response_angle_deg: float,
+        device: torch.device,
+        dtype: torch.dtype,
+    ) -> None:
+        b, n, m = num_envs, num_agents, num_obstacles
+        f = dict(device=device, dtype=dtype)
+        flag = dict(device=device, dtype=torch.bool)
+        self.dt, self.collision_distance, self.body_radius = dt, collision_distance, body_radius
+        self.power = power
+        self.cos_response = math.cos(math.radians(response_angle_deg))
+        self.hit_drone = torch.zeros(n, b, **flag)
+        self.hit_obstacle = torch.zeros(n, b, **flag)
+        self.arrived = torch.zeros(n, b, **flag)
+        self.left_airspace = torch.zeros(n, b, **flag)
+        self.first_arrival_s = torch.full((n, b), math.nan, **f)
+        self.energy_j = torch.zeros(n, b, **f)
+        self.path_m = torch.zeros(n, b, **f)
+        self.min_separation = torch.full((b,), math.inf, **f)
+        self.min_clearance = torch.full((b,), math.inf, **f)
+        self.formation_error = torch.zeros(b, **f)
+        self.episode_reward = torch.zeros(b, **f)
+        self.steps = torch.zeros(b, dtype=torch.int64, device=device)
+        self.response_sum_s = torch.zeros(n, b, **f)
+        self.answered = torch.zeros(n, b, **f)
+        self.sensed_prev = torch.zeros(m, n, b, **flag)
+        self.pending = torch.zeros(m, n, b, **flag)
+        self.encounter_step = torch.zeros(m, n, b, **f)
+        self.ref_velocity = torch.zeros(3, m, n, b, **f)
+        self.ref_speed = torch.zeros(m, n, b, **f)
+
+    def reset(self, ids: torch.Tensor, sensed: torch.Tensor) -> None:
+        """Clear environments ``ids`` (k,); ``sensed`` (M, N, k): obstacles in range at the spawn."""
+        for t in (self.hit_drone, self.hit_obstacle, self.arrived, self.left_airspace, self.pending):
+            t[..., ids] = False
+        for t in (self.energy_j, self.path_m, self.formation_error, self.episode_reward, self.steps, self.response_sum_s,
+                  self.answered, self.encounter_step, self.ref_velocity, self.ref_speed):
+            t[..., ids] = 0
+        self.first_arrival_s[..., ids] = math.nan
+        self.min_separation[ids] = math.inf
+        self.min_clearance[ids] = math.inf
+        self.sensed_prev[..., ids] = sensed
+
+    def update(
+        self,
+        *,
+        live: torch.Tensor,
+        step: torch.Tensor,
+        time: torch.Tensor,
+        velocity: torch.Tensor,
+        geo: Geometry,
+        obstacle_radius_t: torch.Tensor,
+        at_slot: torch.Tensor,
+        outside: torch.Tensor,
+        team_reward: torch.Tensor,
+    ) -> None:
+        """Fold one step into the accumulators of the environments still running.
+
+        ``live`` (B,) bool; ``step`` (B,) int64 and ``time`` (B,) after the step;
+        ``velocity`` (3, N, B) planes; ``geo`` the step's geometry; ``obstacle_radius_t``
+        (M, B); ``at_slot``, ``outside`` (N, B) bool; ``team_reward`` (B,).
+        """
+        dtype = self.energy_j.dtype
+        if geo.nearest is not None:
+            self.hit_drone |= (geo.nearest < self.collision_distance) & live
+            sep = torch.where(live, geo.nearest.amin(0), math.inf)
+            torch.minimum(self.min_separation, sep, out=self.min_separation)
+        if geo.obstacle_dist is not None:
+            touching = geo.obstacle_dist < (obstacle_radius_t + self.body_radius)[:, None, :]
+            self.hit_obstacle |= touching.any(0) & live
+            clear = torch.where(live, geo.obstacle_surface.amin((0, 1)), math.inf)
+            torch.minimum(self.min_clearance, clear, out=self.min_clearance)
+        vx, vy, vz = velocity[0], velocity[1], velocity[2]
+        horizontal_sq = (vx * vx).addcmul_(vy, vy)
+        speed = horizontal_sq.addcmul(vz, vz).sqrt_()
+        flying = (~self.arrived & live).to(dtype)  # still on its way before this step
+        self.energy_j.addcmul_(self.power.power_from(horizontal_sq, vz), flying, value=self.dt)
+        newly = at_slot & ~self.arrived & live
+        torch.where(newly, time, self.first_arrival_s, out=self.first_arrival_s)
+        self.arrived |= newly
+        live_f = live.to(dtype)
+        self.path_m.addcmul_(speed, live_f, value=self.dt)
+        self.left_airspace |= outside & live
+        torch.where(live, geo.slot_dist.mean(0), self.formation_error, out=self.formation_error)
+        self.episode_reward.addcmul_(team_reward, live_f)
+        self.steps += live
+        if geo.obstacle_sensed is not None:
+            self._encounters(live, step, velocity, speed, geo.obstacle_sensed)
+
+    def _encounters(self, live: torch.Tensor, step: torch.Tensor, velocity: torch.Tensor, speed: torch.Tensor,
+                    sensed: torch.Tensor) -> None:
+        # pending encounters answered by this step's velocity
+        ref = self.ref_velocity
+        dot = ref[0] * velocity[0]
+        dot.addcmul_(ref[1], velocity[1]).addcmul_(ref[2], velocity[2])
+        turned = dot < (self.ref_speed * speed).mul_(self.cos_response)
+        start_stop = (self.ref_speed <= STOP_SPEED) != (speed <= STOP_SPEED)
+        answered = (turned | start_stop) & self.pending & live
+        step_f = step.to(self.encounter_step.dtype)
+        waited = (step_f - self.encounter_step).mul_(answered)
+        self.response_sum_s.add_(waited.sum(0), alpha=self.dt)
+        self.answered += answered.sum(0)
+        self.pending &= ~answered
+        # obstacles entering the sensing range of drones still on their way; x·(1 − new) + y·new
+        # selects exactly and is several times cheaper than a broadcasting torch.where on a CPU
+        new = sensed & ~self.sensed_prev & ~self.pending & ~self.arrived & live
+        take = new.to(ref.dtype)
+        keep = 1.0 - take
+        self.encounter_step.mul_(keep).addcmul_(take, step_f)
+        ref.mul_(keep).addcmul_(take, velocity[:, None])
+        self.ref_speed.mul_(keep).addcmul_(take, speed)
+        self.pending |= new
+        self.sensed_prev.copy_(sensed)
+
+    def collided(self) -> torch.Tensor:
+        """(N, B) bool: drones with at least one collision this episode."""
+        return self.hit_drone | self.hit_obstacle
+
+    def finished(self, ids: torch.Tensor, seeds: torch.Tensor, has_obstacles: bool) -> dict[str, torch.Tensor]:
+        """Per-episode values of environments ``ids`` (k,): each key of :data:`RECORD_KEYS` → (k,) tensor
+        (float64; ``steps`` and ``seed`` int64)."""
+        f64 = torch.float64
+        hit_d, hit_o = self.hit_drone[:, ids], self.hit_obstacle[:, ids]
+        hit = hit_d | hit_o
+        arrived = self.arrived[:, ids]
+        completed = arrived & ~hit
+        success = completed.all(0)
+        first = self.first_arrival_s[:, ids].to(f64)
+        n_arrived = arrived.sum(0)
+        arrival_mean = torch.where(arrived, first, 0.0).sum(0) / n_arrived
+        energy_kj = self.energy_j[:, ids].to(f64) / 1000.0
+        answered = self.answered[:, ids].to(f64).sum(0)
+        nan = torch.full((len(ids),), math.nan, dtype=f64, device=ids.device)
+        min_sep = self.min_separation[ids].to(f64)
+        min_clear = self.min_clearance[ids].to(f64)
+        return {
+            "collision_rate": hit.to(f64).mean(0),
+            "drone_collision_rate": hit_d.to(f64).mean(0),
+            "obstacle_collision_rate": hit_o.to(f64).mean(0),
+            "episode_collision": hit.any(0).to(f64),
+            "completion_rate": completed.to(f64).mean(0),
+            "mission_success": success.to(f64),
+            "timeout_rate": (~hit & ~arrived).to(f64).mean(0),
+            "flight_time_s": torch.where(success, first.amax(0), nan),
+            "arrival_time_s": torch.where(n_arrived > 0, arrival_mean, nan),
+            "energy_kj": energy_kj.mean(0),
+            "swarm_energy_kj": energy_kj.sum(0),
+            "response_time_s": torch.where(answered > 0, self.response_sum_s[:, ids].to(f64).sum(0) / answered, nan),
+            "unanswered_encounters": self.pending[..., ids].sum((0, 1)).to(f64),
+            "formation_error_m": self.formation_error[ids].to(f64),
+            "min_separation_m": torch.where(torch.isinf(min_sep), nan, min_sep),
+            "min_clearance_m": torch.where(torch.isinf(min_clear), nan, min_clear) if has_obstacles else nan,
+            "path_length_m": self.path_m[:, ids].to(f64).mean(0),
+            "boundary_violation_rate": self.left_airspace[:, ids].to(f64).mean(0),
+            "episode_reward": self.episode_reward[ids].to(f64),
+            "steps": self.steps[ids].clone(),
+            "seed": seeds[ids].clone(),
+        }

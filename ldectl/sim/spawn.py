@@ -1,0 +1,53 @@
+"""Where an episode starts: the jittered spawn grid and the slot each drone flies to (SPEC §2–3).
+
+Runs at reset on the CPU in float64 (a per-environment loop is fine here: it is
+not the step). Jitter comes from the stateless hash, so a seed gives the same
+spawn whatever else is in the batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+
+from ldectl.sim.hashing import STREAM_JITTER, combine, seed_key, uniform
+from ldectl.specs.scenario import SpawnSpec
+
+
+def spawn_positions(spawn: SpawnSpec, num_agents: int, seeds: torch.Tensor) -> np.ndarray:
+    """Spawn points ``(k, N, 3)``: ``spawn.grid(N)`` plus uniform jitter in [−jitter, jitter] on x and y.
+
+    ``seeds``: (k,) CPU int64 episode seeds.
+    """
+    grid = spawn.grid(num_agents)
+    k = seeds.numel()
+    key = combine(seed_key(seeds.reshape(k, 1, 1)), STREAM_JITTER)
+    drone = torch.arange(num_agents, dtype=torch.int64).reshape(1, -1, 1)
+    axis = torch.arange(2, dtype=torch.int64).reshape(1, 1, 2)
+    u = uniform(combine(combine(key, drone), axis)).numpy()  # (k, N, 2)
+    out = np.broadcast_to(grid, (k, num_agents, 3)).copy()
+    out[..., :2] += (2.0 * u - 1.0) * spawn.jitter
+    return out
+
+
+def assign_slots(start: np.ndarray, slots: np.ndarray, method: str, planar: bool) -> np.ndarray:
+    """Slot target of each drone ``(k, N, 3)`` for start points ``(k, N, 3)`` and slots ``(N, 3)``.
+
+    ``hungarian`` minimises the total squared distance per environment (SPEC §3,
+    ours); ``fixed`` sends drone i to slot i. Planar worlds match on x, y only:
+    their drones never fly the altitude difference.
+    """
+    k, n, _ = start.shape
+    if method == "fixed":
+        return np.broadcast_to(slots, (k, n, 3)).copy()
+    if method != "hungarian":
+        raise ValueError(f"unknown slot assignment {method!r}; use 'hungarian' or 'fixed'")
+    dims = 2 if planar else 3
+    diff = start[:, :, None, :dims] - slots[None, None, :, :dims]
+    cost = np.einsum("kijd,kijd->kij", diff, diff)
+    out = np.empty((k, n, 3))
+    for e in range(k):
+        rows, cols = linear_sum_assignment(cost[e])
+        out[e, rows] = slots[cols]
+    return out

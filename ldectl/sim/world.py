@@ -1,0 +1,413 @@
+"""The batched world: B environments of N drones, stepped together on one device.
+
+:class:`World` owns the state tensors (leading dimension B) and the step:
+limit the commanded velocities, integrate the drones (v ← a, p ← p + dt·v),
+move the obstacles, measure the new state once, and derive the observation,
+the reward terms, the episode ends and the metric accumulators from that one
+measurement. There is no Python loop over drones, obstacles or environments
+in the step; resets run on the CPU (spawn jitter, slot assignment, random
+layouts) and copy their results in.
+
+Time: after k steps an environment is at t = k·dt. Episodes end after
+``episode.max_steps`` steps (truncated) or once every drone has been within ε
+of its slot for ``episode.hold_steps`` consecutive states (``end_when_held``;
+at least one). The world never resets itself: after a step, read
+:meth:`World.finished_metrics` for the ``done`` envs and call
+:meth:`World.reset_at`. A finished environment can still be stepped (it keeps
+integrating; its metrics are frozen and it reports no second ``done``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ldectl.sim.energy import PowerModel
+from ldectl.sim.hashing import check_seeds
+from ldectl.sim.metrics import EpisodeRecorder
+from ldectl.sim.motion import ObstacleField, ObstacleLayout
+from ldectl.sim.observe import Geometry, ObservationBuilder, SensingConfig, measure, planes
+from ldectl.sim.random_scenarios import MAX_TRIES, random_obstacles
+from ldectl.sim.reward import RewardConfig, reward_terms
+from ldectl.sim.spawn import assign_slots, spawn_positions
+from ldectl.sim.types import Observation
+from ldectl.specs.checks import check_pair
+from ldectl.specs.formation import FormationSpec
+from ldectl.specs.scenario import REWARD_TERMS, FixedScenarioSpec, RandomScenarioSpec, ScenarioSpec
+
+_MIN_LENGTH_SCALE = 1e-6  # m: below this the default L falls back to 1 m (a swarm spawned on its slots)
+
+
+@dataclass
+class StepResult:
+    """What one step returns. B environments, N drones.
+
+    - ``obs``: the observation of the new state
+    - ``reward`` (B, N): per-drone reward (sum of ``terms``); ``team_reward`` (B,): its mean over drones
+    - ``done`` (B,) bool: the episode ended with this step; ``truncated`` (B,) bool: ended by T_max
+    - ``terms``: each reward term of SPEC §7, weighted, (B, N); zeros when disabled
+    """
+
+    obs: Observation
+    reward: torch.Tensor
+    team_reward: torch.Tensor
+    done: torch.Tensor
+    truncated: torch.Tensor
+    terms: dict[str, torch.Tensor]
+
+
+class World:
+    """B environments of one scenario and formation.
+
+    ``scenario``: a fixed or random scenario spec; ``formation``: a formation
+    spec (N = its slot count); ``response_angle_deg``: direction change that
+    answers an obstacle encounter (SPEC §9: 30°); ``layout_tries``: rejection
+    sampling tries per obstacle of a random scenario.
+    """
+
+    def __init__(
+        self,
+        scenario: ScenarioSpec,
+        formation: FormationSpec,
+        num_envs: int,
+        *,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+        response_angle_deg: float = 30.0,
+        layout_tries: int = MAX_TRIES,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs {num_envs} must be at least 1")
+        if not dtype.is_floating_point:
+            raise ValueError(f"dtype {dtype} is not a floating-point type")
+        check_pair(scenario, formation)
+        self.scenario, self.formation = scenario, formation
+        self._device = torch.device(device)
+        self._dtype = dtype
+        f = dict(device=self._device, dtype=dtype)
+        b, n = num_envs, formation.n_slots
+        self._b, self._n = b, n
+        drone, obs_spec, episode = scenario.drone, scenario.observation, scenario.episode
+        self._planar = drone.action_dims == 2
+        self._action_dims = drone.action_dims
+        self._dt = episode.dt
+        self._max_steps = episode.max_steps
+        self._hold_needed = max(episode.hold_steps, 1)
+        self._end_when_held = episode.end_when_held
+        self._v_max, self._v_min, self._box = drone.v_max, drone.v_min, drone.action_space == "box"
+        self._layout_tries = layout_tries
+        self._nominal_slots = np.asarray(scenario.goal, dtype=np.float64) + formation.slot_offsets()
+
+        # obstacles
+        if isinstance(scenario, RandomScenarioSpec):
+            m = scenario.generator.count_max
+            kinds = set(scenario.generator.motion_kinds) if m > 0 else set()
+            self._fixed_layout: ObstacleLayout | None = None
+        else:
+            m = len(scenario.obstacles)
+            kinds = {ob.motion.kind for ob in scenario.obstacles}
+            self._fixed_layout = ObstacleLayout.from_specs([scenario.obstacles], m)
+        self._m = m
+        low = torch.tensor(scenario.airspace.low, **f)
+        high = torch.tensor(scenario.airspace.high, **f)
+        self._low, self._high = low, high
+        self._inv_extent = 2.0 / (high - low)
+        self._goal = torch.tensor(scenario.goal, **f)
+        self._obstacles = ObstacleField(
+            b, m, low, high, self._dt,
+            has_walk="random_walk" in kinds, has_drift="linear" in kinds, has_periodic=bool(kinds & {"harmonic", "circular"}),
+            device=self._device, dtype=dtype,
+        )
+
+        # configuration of the per-step parts
+        self._sensing = SensingConfig(
+            sense_radius=drone.sense_radius,
+            max_neighbours=obs_spec.max_neighbours,
+            max_obstacles=obs_spec.max_obstacles,
+            position_scale=obs_spec.position_scale,
+            velocity_scale=obs_spec.velocity_scale,
+        )
+        self._near_k = min(obs_spec.max_neighbours, n - 1)
+        self._obstacle_k = min(obs_spec.max_obstacles, m)
+        self._self_inf = torch.diag(torch.full((n,), float("inf"), **f))[:, :, None]
+        self._low_planes, self._high_planes = low.reshape(3, 1, 1), high.reshape(3, 1, 1)
+        if isinstance(scenario, RandomScenarioSpec):
+            self._radius_offset = scenario.generator.radius
+        else:
+            self._radius_offset = max((ob.radius for ob in scenario.obstacles), default=0.0)
+        self._builder = ObservationBuilder(b, n, m, self._sensing, device=self._device, dtype=dtype)
+        self._reward_cfg = RewardConfig.from_spec(scenario.reward, drone)
+        self._length_scale = scenario.reward.length_scale
+        self._arrival_radius = scenario.reward.arrival_radius
+
+        # state
+        self._pos = torch.zeros(b, n, 3, **f)
+        self._vel = torch.zeros(b, n, 3, **f)
+        self._slots = torch.zeros(b, n, 3, **f)
+        self._slot_planes = torch.zeros(3, n, b, **f)
+        self._obstacle_radius_t = torch.zeros(m, b, **f)
+        self._obstacle_pad_t = torch.zeros(m, b, **f)
+        self._step = torch.zeros(b, dtype=torch.int64, device=self._device)
+        self._time = torch.zeros(b, **f)
+        self._hold = torch.zeros(b, dtype=torch.int64, device=self._device)
+        self._finished = torch.zeros(b, dtype=torch.bool, device=self._device)
+        self._inv_length = torch.ones(b, **f)
+        self._seeds = torch.zeros(b, dtype=torch.int64, device=self._device)
+        self._ready = torch.zeros(b, dtype=torch.bool)  # CPU: envs reset at least once
+        self._all_ready = False
+        self._metrics = EpisodeRecorder(
+            b, n, m,
+            dt=self._dt, collision_distance=drone.collision_distance, body_radius=drone.body_radius,
+            power=PowerModel.from_spec(scenario.energy), response_angle_deg=response_angle_deg,
+            device=self._device, dtype=dtype,
+        )
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seeds: Sequence[int] | torch.Tensor) -> Observation:
+        """Start a new episode in every environment; ``seeds`` (B,) episode seeds."""
+        seeds_cpu = check_seeds(seeds, self._b)
+        self._reset_ids(torch.arange(self._b), seeds_cpu)
+        return self.observe()
+
+    def reset_at(self, mask: torch.Tensor, seeds: Sequence[int] | torch.Tensor) -> None:
+        """Start new episodes in the environments where ``mask`` (B,) is True; ``seeds`` (k,) in env order."""
+        mask_cpu = torch.as_tensor(mask).to("cpu", torch.bool).reshape(-1)
+        if mask_cpu.numel() != self._b:
+            raise ValueError(f"mask has {mask_cpu.numel()} entries for {self._b} environments")
+        ids = mask_cpu.nonzero().reshape(-1)
+        seeds_cpu = check_seeds(seeds, ids.numel())
+        if ids.numel():
+            self._reset_ids(ids, seeds_cpu)
+
+    def _reset_ids(self, ids_cpu: torch.Tensor, seeds: torch.Tensor) -> None:
+        k, n, sc = ids_cpu.numel(), self._n, self.scenario
+        start = spawn_positions(sc.spawn, n, seeds)
+        slots = assign_slots(start, self._nominal_slots, sc.slot_assignment, self._planar)
+        if self._planar:
+            start[..., 2] = slots[..., 2]
+        if self._length_scale is not None:
+            length = np.full(k, self._length_scale)
+        else:
+            length = np.linalg.norm(start - slots, axis=-1).mean(axis=1)
+            length = np.where(length < _MIN_LENGTH_SCALE, 1.0, length)
+        if isinstance(sc, RandomScenarioSpec):
+            drawn = [random_obstacles(sc, int(s), n, self._layout_tries) for s in seeds.tolist()]
+            layout = ObstacleLayout.from_specs(drawn, self._m)
+        else:
+            fixed = self._fixed_layout
+            layout = ObstacleLayout(**{name: np.repeat(getattr(fixed, name), k, axis=0) for name in fixed.__dataclass_fields__})
+        ids = ids_cpu.to(self._device)
+        put = lambda dst, a: dst.index_copy_(0, ids, torch.as_tensor(a).to(device=self._device, dtype=dst.dtype))  # noqa: E731
+        put(self._pos, start)
+        put(self._slots, slots)
+        put(self._inv_length, 1.0 / length)
+        put(self._seeds, seeds)
+        self._vel[ids] = 0.0
+        self._step[ids] = 0
+        self._time[ids] = 0.0
+        self._hold[ids] = 0
+        self._finished[ids] = False
+        self._slot_planes.copy_(planes(self._slots))
+        self._obstacles.load(ids, layout, seeds)
+        ob = self._obstacles
+        self._obstacle_radius_t.copy_(ob.radius.T)
+        self._obstacle_pad_t.copy_(ob.pad.T)
+        rel = ob.position[ids][:, None, :, :] - self._pos[ids][:, :, None, :]  # (k, N, M, 3)
+        surface = torch.linalg.vector_norm(rel, dim=-1) - ob.radius[ids][:, None] + ob.pad[ids][:, None]
+        self._metrics.reset(ids, (surface <= self._sensing.sense_radius).permute(2, 1, 0))
+        self._ready[ids_cpu] = True
+        self._all_ready = bool(self._ready.all())
+
+    # ------------------------------------------------------------------ step
+    def _limit(self, actions: torch.Tensor) -> torch.Tensor:
+        """Commanded velocities (B, N, D) after the speed limit of the action space."""
+        if self._box:
+            return actions.clamp(self._v_min, self._v_max)
+        norm = torch.linalg.vector_norm(actions, dim=-1, keepdim=True)
+        return actions * (self._v_max / norm.clamp_min(self._v_max))
+
+    def step(self, actions: torch.Tensor) -> StepResult:
+        """Advance every environment by dt; ``actions`` (B, N, action_dims) commanded velocities in m/s."""
+        expected = (self._b, self._n, self._action_dims)
+        if tuple(actions.shape) != expected:
+            raise ValueError(f"actions have shape {tuple(actions.shape)}; expected {expected} (B, N, action_dims)")
+        if not self._all_ready:
+            raise RuntimeError("step() before reset(): call reset(seeds) first")
+        a = self._limit(actions.to(device=self._device, dtype=self._dtype))
+        if self._planar:
+            self._vel[..., :2] = a
+        else:
+            self._vel.copy_(a)
+        self._pos.add_(self._vel, alpha=self._dt)
+        self._step += 1
+        self._time.copy_(self._step).mul_(self._dt)
+        self._obstacles.advance(self._step, self._time)
+
+        geo = self._measure()
+        obs = self._observe(geo)
+        q = geo.position
+        outside = ((q < self._low_planes) | (q > self._high_planes)).any(0)  # (N, B)
+        at_slot = geo.slot_dist < self._arrival_radius
+        terms_t = torch.stack(list(reward_terms(self._reward_cfg, geo, self._inv_length, outside, at_slot).values()))
+        reward_t = terms_t.sum(0)  # (N, B)
+        team = reward_t.mean(0)
+
+        self._hold.add_(1).mul_(at_slot.all(0))
+        time_up = self._step >= self._max_steps
+        live = ~self._finished
+        if self._end_when_held:
+            held = self._hold >= self._hold_needed
+            ended = (held | time_up) & live
+            truncated = ended & ~held
+        else:
+            ended = time_up & live
+            truncated = ended.clone()
+        self._metrics.update(
+            live=live, step=self._step, time=self._time, velocity=planes(self._vel), geo=geo,
+            obstacle_radius_t=self._obstacle_radius_t, at_slot=at_slot, outside=outside, team_reward=team,
+        )
+        self._finished |= ended
+        terms = dict(zip(REWARD_TERMS, terms_t.permute(0, 2, 1).contiguous().unbind(0), strict=True))  # each (B, N)
+        return StepResult(obs=obs, reward=reward_t.T.contiguous(), team_reward=team, done=ended, truncated=truncated, terms=terms)
+
+    def _measure(self) -> Geometry:
+        ob = self._obstacles
+        return measure(
+            self._pos, self._slot_planes, ob.position, self._obstacle_radius_t, self._obstacle_pad_t, self._self_inf,
+            self._near_k, self._obstacle_k, self._sensing.sense_radius, self._radius_offset,
+        )
+
+    def _observe(self, geo: Geometry) -> Observation:
+        ob = self._obstacles
+        return self._builder(
+            geo, self._pos, self._vel, self._slots, self._goal, self._low, self._inv_extent, ob.position, ob.velocity, ob.radius
+        )
+
+    def observe(self) -> Observation:
+        """The observation of the current state."""
+        return self._observe(self._measure())
+
+    # ------------------------------------------------------------------ metrics
+    def finished_metrics(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per-episode metrics (SPEC §9) of the environments where ``mask`` (B,) is True, in env order:
+        each key of :data:`ldectl.sim.metrics.RECORD_KEYS` → (k,) tensor."""
+        mask = torch.as_tensor(mask, device=self._device).to(torch.bool).reshape(-1)
+        if mask.numel() != self._b:
+            raise ValueError(f"mask has {mask.numel()} entries for {self._b} environments")
+        ids = mask.nonzero().reshape(-1)
+        return self._metrics.finished(ids, self._seeds, self._m > 0)
+
+    # ------------------------------------------------------------------ accessors (copies)
+    @property
+    def num_envs(self) -> int:
+        return self._b
+
+    @property
+    def num_agents(self) -> int:
+        return self._n
+
+    @property
+    def num_obstacles(self) -> int:
+        """M: obstacles per environment, padding included."""
+        return self._m
+
+    @property
+    def action_dims(self) -> int:
+        return self._action_dims
+
+    @property
+    def device(self) -> torch.device:
+        return self._device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self._dtype
+
+    @property
+    def dt(self) -> float:
+        return self._dt
+
+    @property
+    def max_steps(self) -> int:
+        return self._max_steps
+
+    @property
+    def positions(self) -> torch.Tensor:
+        """(B, N, 3) drone positions, metres (a copy, like every state accessor)."""
+        return self._pos.clone()
+
+    @property
+    def velocities(self) -> torch.Tensor:
+        """(B, N, 3) drone velocities, m/s."""
+        return self._vel.clone()
+
+    @property
+    def slot_targets(self) -> torch.Tensor:
+        """(B, N, 3) each drone's assigned slot, metres."""
+        return self._slots.clone()
+
+    @property
+    def obstacle_positions(self) -> torch.Tensor:
+        """(B, M, 3) obstacle centres (zeros for padding)."""
+        return self._obstacles.position.clone()
+
+    @property
+    def obstacle_velocities(self) -> torch.Tensor:
+        """(B, M, 3) obstacle velocities, m/s."""
+        return self._obstacles.velocity.clone()
+
+    @property
+    def obstacle_radius(self) -> torch.Tensor:
+        """(B, M) obstacle radii (0 for padding)."""
+        return self._obstacles.radius.clone()
+
+    @property
+    def obstacle_mask(self) -> torch.Tensor:
+        """(B, M) bool: a real obstacle, not padding."""
+        return self._obstacles.mask.clone()
+
+    @property
+    def time(self) -> torch.Tensor:
+        """(B,) seconds since the episode started."""
+        return self._time.clone()
+
+    @property
+    def step_count(self) -> torch.Tensor:
+        """(B,) int64 steps since the episode started."""
+        return self._step.clone()
+
+    @property
+    def finished(self) -> torch.Tensor:
+        """(B,) bool: the episode has ended and the environment awaits a reset."""
+        return self._finished.clone()
+
+    @property
+    def collided(self) -> torch.Tensor:
+        """(B, N) bool: drones with at least one collision this episode."""
+        return self._metrics.collided().T.contiguous()
+
+    @property
+    def arrived(self) -> torch.Tensor:
+        """(B, N) bool: drones that have reached their slot (within ε) at least once this episode."""
+        return self._metrics.arrived.T.contiguous()
+
+    @property
+    def at_slot(self) -> torch.Tensor:
+        """(B, N) bool: drones within ε of their slot now."""
+        return torch.linalg.vector_norm(self._slots - self._pos, dim=-1) < self._arrival_radius
+
+    @property
+    def seeds(self) -> torch.Tensor:
+        """(B,) int64 episode seed of each environment."""
+        return self._seeds.clone()
+
+    def scenario_of(self, env: int) -> FixedScenarioSpec | ScenarioSpec:
+        """The scenario environment ``env`` is flying (for a random scenario: its drawn layout)."""
+        if isinstance(self.scenario, RandomScenarioSpec):
+            from ldectl.sim.random_scenarios import random_scenario
+
+            return random_scenario(self.scenario, int(self._seeds[env]), self._n)
+        return self.scenario
