@@ -1,0 +1,54 @@
+"""Thin adapters over the batched ``World``: gymnasium, gymnasium vector and PettingZoo.
+
+Importing this package registers the gymnasium id ``ldectl/Swarm-v0``::
+
+    import gymnasium, ldectl.envs
+    env = gymnasium.make("ldectl/Swarm-v0", scenario="s7", formation="diamond-9")
+    envs = gymnasium.make_vec("ldectl/Swarm-v0", num_envs=8, vectorization_mode="vector_entry_point")
+    par = ldectl.envs.parallel_env(scenario="s7", formation="diamond-9")
+
+``make_vec`` without a mode uses the batched :class:`SwarmVectorEnv` (one world,
+no Python loop over envs); ``"sync"``/``"async"`` wrap B single envs instead.
+PettingZoo is imported only when :func:`parallel_env` is called.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import gymnasium
+
+from ldectl.envs.building import apply_overrides, resolve_device, resolve_specs
+from ldectl.envs.swarm_env import SwarmEnv
+from ldectl.envs.vector import SwarmVectorEnv
+
+if TYPE_CHECKING:
+    from ldectl.envs.parallel import SwarmParallelEnv
+
+ENV_ID = "ldectl/Swarm-v0"
+
+if ENV_ID not in gymnasium.registry:
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point="ldectl.envs.swarm_env:SwarmEnv",
+        vector_entry_point="ldectl.envs.vector:SwarmVectorEnv",
+        disable_env_checker=False,
+    )
+
+
+def parallel_env(scenario: Any = "s7", formation: Any = "diamond-9", **kwargs: Any) -> SwarmParallelEnv:
+    """A PettingZoo ``ParallelEnv`` of one swarm (agents ``drone_0`` …); needs ``pettingzoo``."""
+    from ldectl.envs.parallel import SwarmParallelEnv
+
+    return SwarmParallelEnv(scenario, formation, **kwargs)
+
+
+__all__ = [
+    "ENV_ID",
+    "SwarmEnv",
+    "SwarmVectorEnv",
+    "apply_overrides",
+    "parallel_env",
+    "resolve_device",
+    "resolve_specs",
+]
