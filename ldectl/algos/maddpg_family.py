@@ -1,0 +1,343 @@
+"""One update shared by LDE-MADDPG, GAT-MADDPG and MADDPG (paper §III, SPEC §11–12).
+
+``MaddpgFamily`` owns the networks, their targets and optimisers, and the
+update; the trainer owns collection, exploration schedules and replay.
+
+Networks. By default (``shared_encoder``, ours) one encoder produces the z_i
+that both the actor and the critics read, as SPEC §11 writes μ(z_i) and
+Q_g(z_1:N, a_1:N) over the same embeddings. The encoder learns from the
+critic loss only; the actor reads detached embeddings, so the actor loss
+moves the actor head alone. One encoder pass on o and one target pass on o′
+serve the whole update: the GAT is most of an update's cost, so this is
+about 2.4x faster than separate encoders. With ``shared_encoder: false`` the
+policy and the critics each have their own encoder (the policy encoder
+learning from the actor loss, the critic encoder from the critic loss).
+
+Targets (eq. 3, 13, 18). With done = *terminated* (a time-limit truncation
+bootstraps):
+  y   = r_team + γ(1 − done)·Q_g′(z′, μ′(o′))
+  y_i = r_i    + γ(1 − done)·Q_l′(z_i′, μ′(o_i′), z̄′)
+where primes are target networks, z′ the target critic encoder on o′ and
+μ′ the target policy.
+
+Critic loss (eq. 3): mean over the batch of (y − Q_g)² + λ·Σ_i (y_i − Q_l,i)²,
+the sum over drones as the paper writes it.
+
+Actor loss (eq. 22). The paper gives drone i the gradient
+∇θ μ(o_i)·(∂Q_g/∂a_i + β ∂Q_l,i/∂a_i). With one actor shared by all drones,
+θ's gradient is the sum of these over i, and by the chain rule that sum is
+exactly the gradient of Q_g(z, μ(o_1), …, μ(o_N)) + β·Σ_i Q_l,i(z_i, μ(o_i), z̄)
+(z̄ comes from the critic encoder, so only a_i depends on θ in Q_l,i). Hence
+  actor loss = −mean_batch[Q_g + β·Σ_i Q_l,i].
+Dividing the local sum by N would turn β into β/N; dividing the whole loss by
+N only rescales a gradient that Adam normalises anyway, so neither is done.
+Because the team reward is the mean of the r_i (SPEC §7), ∂Q_g/∂a_i carries
+about 1/N of drone i's own return while Q_l,i carries all of it: at β = 0.3
+and N = 9 the local critic is the larger signal for a drone's own safety,
+in keeping with the role the paper gives it; tune β in the spec.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import TYPE_CHECKING
+
+import torch
+from torch import nn
+
+from ldectl.nn.actor import ActionSpace, Actor, Policy
+from ldectl.nn.critics import ConcatCritic, LocalCritic, SetCritic
+from ldectl.nn.encoders import GATEncoder, MLPEncoder
+from ldectl.sim.types import Observation
+from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec
+from ldectl.specs.scenario import DroneSpec, ObservationSpec
+
+if TYPE_CHECKING:
+    from ldectl.training.replay import Batch
+
+MaddpgFamilySpec = LdeMaddpgSpec | MaddpgSpec  # GatMaddpgSpec is an LdeMaddpgSpec
+
+
+def _target_copy(module: nn.Module) -> nn.Module:
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
+
+
+class MaddpgFamily:
+    """Online and target networks, Adam optimisers and the update of one MADDPG-family learner."""
+
+    def __init__(
+        self,
+        *,
+        kind: str,
+        policy: Policy,
+        critic_encoder: nn.Module | None,
+        global_critic: nn.Module,
+        local_critic: LocalCritic | None,
+        gamma: float,
+        tau: float,
+        lr_actor: float,
+        lr_critic: float,
+        beta: float,
+        lam: float,
+        max_grad_norm: float | None,
+    ) -> None:
+        self.kind = kind
+        self.gamma, self.tau, self.beta, self.lam = gamma, tau, beta, lam
+        self.max_grad_norm = max_grad_norm
+        self.policy = policy
+        self.shared_encoder = critic_encoder is None
+        self.critic_encoder = policy.encoder if critic_encoder is None else critic_encoder
+        self.global_critic = global_critic
+        self.local_critic = local_critic
+        self.target_policy = _target_copy(policy)
+        self.target_critic_encoder = self.target_policy.encoder if self.shared_encoder else _target_copy(self.critic_encoder)
+        self.target_global_critic = _target_copy(global_critic)
+        self.target_local_critic = _target_copy(local_critic) if local_critic is not None else None
+        critic_params = [*self.critic_encoder.parameters(), *global_critic.parameters()]
+        if local_critic is not None:
+            critic_params += list(local_critic.parameters())
+        actor_params = policy.actor.parameters() if self.shared_encoder else policy.parameters()
+        self.actor_optimizer = torch.optim.Adam(actor_params, lr=lr_actor)
+        self.critic_optimizer = torch.optim.Adam(critic_params, lr=lr_critic)
+        self.updates = 0
+
+    @property
+    def action_space(self) -> ActionSpace:
+        return self.policy.action_space
+
+    def modules(self) -> dict[str, nn.Module]:
+        """Every network by name, targets included (the local critic only where there is one)."""
+        named: dict[str, nn.Module | None] = {
+            "policy": self.policy,
+            "critic_encoder": None if self.shared_encoder else self.critic_encoder,
+            "global_critic": self.global_critic,
+            "local_critic": self.local_critic,
+            "target_policy": self.target_policy,
+            "target_critic_encoder": None if self.shared_encoder else self.target_critic_encoder,
+            "target_global_critic": self.target_global_critic,
+            "target_local_critic": self.target_local_critic,
+        }
+        return {name: m for name, m in named.items() if m is not None}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """``actor``: policy encoder + actor (lr_actor); ``critic``: critic encoder + critics (lr_critic)."""
+        return {"actor": self.actor_optimizer, "critic": self.critic_optimizer}
+
+    # ------------------------------------------------------------------ acting
+
+    @torch.no_grad()
+    def act(self, obs: Observation, noise_std: float = 0.0, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Actions (B, N, A) in m/s: the policy plus Gaussian noise of std ``noise_std``·v_max, clipped to the action space.
+
+        The noise is drawn on the generator's device and moved to the actions'.
+        """
+        actions = self.policy(obs)
+        if noise_std > 0.0:
+            if generator is None:
+                raise ValueError("act: noise_std > 0 needs a torch.Generator")
+            noise = torch.randn(actions.shape, generator=generator, device=generator.device)
+            actions = actions + (noise_std * self.action_space.v_max) * noise.to(actions.device, actions.dtype)
+        return self.action_space.clip(actions)
+
+    # ------------------------------------------------------------------ learning
+
+    @torch.no_grad()
+    def targets(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """TD targets y (S,) and y_i (S, N), the latter None without a local critic.
+
+        y = r_team + γ(1−done)·Q_g′(z′, μ′(o′)) and y_i = r_i + γ(1−done)·Q_l′(z_i′, μ′(o_i′), z̄′),
+        done = terminated only: a time-limit truncation bootstraps.
+        """
+        not_done = 1.0 - batch.terminated.to(batch.team_reward.dtype)
+        if self.shared_encoder:
+            next_z = self.target_policy.encoder(batch.next_obs)
+            next_actions = self.target_policy.actor(next_z)
+        else:
+            next_actions = self.target_policy(batch.next_obs)
+            next_z = self.target_critic_encoder(batch.next_obs)
+        y_global = batch.team_reward + self.gamma * not_done * self.target_global_critic(next_z, next_actions)
+        if self.target_local_critic is None:
+            return y_global, None
+        y_local = batch.rewards + self.gamma * not_done.unsqueeze(-1) * self.target_local_critic(next_z, next_actions)
+        return y_global, y_local
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient step on the critics, one on the actor, then a soft target update; returns scalar stats."""
+        obs, actions = batch.obs, batch.actions
+        y_global, y_local = self.targets(batch)
+
+        # update critics
+        z = self.critic_encoder(obs)
+        q_global = self.global_critic(z, actions)
+        global_loss = (y_global - q_global).square().mean()
+        critic_loss = global_loss
+        stats = {"global_critic_loss": global_loss, "q_global": q_global.mean()}
+        if self.local_critic is not None and y_local is not None:
+            q_local = self.local_critic(z, actions)
+            local_loss = (y_local - q_local).square().sum(-1).mean()
+            critic_loss = critic_loss + self.lam * local_loss
+            stats |= {"local_critic_loss": local_loss, "q_local": q_local.mean()}
+        stats["critic_loss"] = critic_loss
+        stats["critic_grad_norm"] = self._step(self.critic_optimizer, critic_loss)
+
+        # update actor (against the critics just updated; their weights stay fixed here)
+        if self.shared_encoder:
+            z = z.detach()  # the embeddings the critic step saw; the actor loss does not move the encoder
+            policy_actions = self.policy.actor(z)
+        else:
+            with torch.no_grad():
+                z = self.critic_encoder(obs)
+            policy_actions = self.policy(obs)
+        objective = self.global_critic(z, policy_actions)
+        if self.local_critic is not None and self.beta > 0.0:
+            objective = objective + self.beta * self.local_critic(z, policy_actions).sum(-1)
+        actor_loss = -objective.mean()
+        stats["actor_loss"] = actor_loss
+        stats["actor_grad_norm"] = self._step(self.actor_optimizer, actor_loss)
+
+        # soft-update targets
+        self.soft_update_targets()
+        self.updates += 1
+        values = torch.stack([v.detach().float() for v in stats.values()]).tolist()  # one device sync
+        return dict(zip(stats, values, strict=True))
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> torch.Tensor:
+        """Gradients of ``loss`` for this optimiser's parameters only, clipped, then one step; returns the unclipped norm."""
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+        grads = torch.autograd.grad(loss, params, allow_unused=True)
+        for p, g in zip(params, grads, strict=True):
+            p.grad = g
+        limit = self.max_grad_norm if self.max_grad_norm is not None else float("inf")
+        norm = torch.nn.utils.clip_grad_norm_([p for p in params if p.grad is not None], limit)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        return norm
+
+    @torch.no_grad()
+    def soft_update_targets(self) -> None:
+        """ω′ ← τ·ω + (1 − τ)·ω′ for every target network (eq. 5)."""
+        online = self.modules()
+        for name, module in online.items():
+            if name.startswith("target_"):
+                continue
+            for target_p, p in zip(online[f"target_{name}"].parameters(), module.parameters(), strict=True):
+                target_p.lerp_(p, self.tau)
+
+    # ------------------------------------------------------------------ state
+
+    def policy_state(self) -> dict[str, torch.Tensor]:
+        """The online policy's state dict (encoder + actor): all an evaluation needs."""
+        return {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        """Everything an exact resume needs, as flat named tensors (copies).
+
+        Keys: ``modules/<module>/<state-dict key>``,
+        ``optimizers/<optimizer>/<parameter index>/<state field>`` (Adam's
+        ``step``, ``exp_avg``, ``exp_avg_sq``; absent before the first
+        update), and ``counters/updates``. Optimiser hyperparameters are not
+        stored: they come from the spec.
+        """
+        state: dict[str, torch.Tensor] = {}
+        for name, module in self.modules().items():
+            for key, value in module.state_dict().items():
+                state[f"modules/{name}/{key}"] = value.detach().clone()
+        for name, optimizer in self.optimizers().items():
+            for index, fields in optimizer.state_dict()["state"].items():
+                for field, value in fields.items():
+                    state[f"optimizers/{name}/{index}/{field}"] = torch.as_tensor(value).detach().clone()
+        state["counters/updates"] = torch.tensor(self.updates, dtype=torch.int64)
+        return state
+
+    def load_state_tensors(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore what :meth:`state_tensors` returned (from this kind of learner, with the same spec)."""
+        modules, optimizers = self.modules(), self.optimizers()
+        module_states: dict[str, dict[str, torch.Tensor]] = {name: {} for name in modules}
+        optimizer_states: dict[str, dict[int, dict[str, torch.Tensor]]] = {name: {} for name in optimizers}
+        for key, value in state.items():
+            section, _, rest = key.partition("/")
+            owner, _, item = rest.partition("/")
+            if section == "modules" and owner in modules:
+                module_states[owner][item] = value
+            elif section == "optimizers" and owner in optimizers and item.count("/") == 1:
+                index, field = item.split("/")
+                optimizer_states[owner].setdefault(int(index), {})[field] = value.detach().clone()
+            elif key != "counters/updates":
+                raise ValueError(f"state key {key!r} does not belong to a {self.kind} learner")
+        for name, module in modules.items():
+            try:
+                module.load_state_dict(module_states[name], strict=True)
+            except RuntimeError as exc:
+                raise ValueError(f"state of {name} does not fit this {self.kind} learner: {exc}") from exc
+        for name, optimizer in optimizers.items():
+            groups = optimizer.state_dict()["param_groups"]
+            optimizer.load_state_dict({"state": optimizer_states[name], "param_groups": groups})
+        self.updates = int(state["counters/updates"]) if "counters/updates" in state else 0
+
+
+# ---------------------------------------------------------------------- building
+
+
+def build_encoder(spec: MaddpgFamilySpec, observation: ObservationSpec) -> nn.Module:
+    """The encoder the spec's algorithm uses: GAT for LDE-/GAT-MADDPG, the flat MLP for MADDPG."""
+    if isinstance(spec, LdeMaddpgSpec):
+        return GATEncoder(spec.embed_dim, layers=spec.gat_layers, heads=spec.gat_heads)
+    return MLPEncoder(spec.embed_dim, observation.max_neighbours, observation.max_obstacles)
+
+
+def build_policy(
+    spec: MaddpgFamilySpec, drone: DroneSpec, observation: ObservationSpec, device: torch.device | str = "cpu"
+) -> Policy:
+    """A fresh policy of the spec's shape; load :meth:`MaddpgFamily.policy_state` into it to evaluate."""
+    actor = Actor(spec.embed_dim, spec.actor_hidden, ActionSpace.from_drone(drone))
+    return Policy(build_encoder(spec, observation), actor).to(device)
+
+
+def build_maddpg_family(
+    spec: MaddpgFamilySpec,
+    drone: DroneSpec,
+    observation: ObservationSpec,
+    num_agents: int,
+    device: torch.device | str = "cpu",
+    *,
+    seed: int | None = None,
+) -> MaddpgFamily:
+    """The learner for ``spec.kind``; ``num_agents`` matters only for the concat critic.
+
+    With ``seed`` the initial weights come from ``torch.manual_seed(seed)``
+    without touching the global RNG; without it, from the global RNG. Weights
+    are drawn on the CPU, so a seed gives the same network on every device.
+    """
+    if num_agents < 1:
+        raise ValueError(f"num_agents {num_agents} must be at least 1")
+    with torch.random.fork_rng(devices=[], enabled=seed is not None):
+        if seed is not None:
+            torch.manual_seed(seed)
+        policy = build_policy(spec, drone, observation)
+        critic_encoder = None if spec.shared_encoder else build_encoder(spec, observation)
+        dims, scale, hidden = drone.action_dims, drone.v_max, spec.critic_hidden
+        if isinstance(spec, MaddpgSpec) or spec.global_critic == "concat":
+            global_critic: nn.Module = ConcatCritic(spec.embed_dim, dims, hidden, scale, num_agents)
+        else:
+            global_critic = SetCritic(spec.embed_dim, dims, hidden, scale)
+        with_local = spec.kind == "lde-maddpg"
+        local_critic = LocalCritic(spec.embed_dim, dims, hidden, scale) if with_local else None
+    beta = spec.beta if isinstance(spec, LdeMaddpgSpec) else 0.0
+    lam = spec.lam if isinstance(spec, LdeMaddpgSpec) else 0.0
+    learner = MaddpgFamily(
+        kind=spec.kind,
+        policy=policy.to(device),
+        critic_encoder=critic_encoder.to(device) if critic_encoder is not None else None,
+        global_critic=global_critic.to(device),
+        local_critic=local_critic.to(device) if local_critic is not None else None,
+        gamma=spec.gamma,
+        tau=spec.tau,
+        lr_actor=spec.lr_actor,
+        lr_critic=spec.lr_critic,
+        beta=beta,
+        lam=lam,
+        max_grad_norm=spec.max_grad_norm,
+    )
+    return learner

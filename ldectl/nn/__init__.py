@@ -1,0 +1,34 @@
+"""Neural networks of the MADDPG family: observation encoders, the shared actor, critics.
+
+- :mod:`ldectl.nn.encoders`: ``GATEncoder`` (graph attention over the
+  neighbourhood, obstacle attention pooling, self MLP; SPEC §11) and
+  ``MLPEncoder`` (the padded flat observation of plain MADDPG, SPEC §12).
+- :mod:`ldectl.nn.actor`: ``ActionSpace`` (ball/box maths), ``Actor`` and
+  ``Policy`` (encoder + actor: what an evaluation checkpoint restores).
+- :mod:`ldectl.nn.critics`: ``SetCritic`` and ``ConcatCritic`` (global),
+  ``LocalCritic``.
+
+Every module takes batched tensors with a leading environment dimension B and
+a drone dimension N; shapes are given in each docstring.
+"""
+
+from ldectl.nn.actor import ActionSpace, Actor, Policy
+from ldectl.nn.critics import ConcatCritic, LocalCritic, SetCritic
+from ldectl.nn.encoders import GATEncoder, GraphAttentionLayer, MLPEncoder, NeighbourGAT, ObstacleEncoder, SelfEncoder
+from ldectl.nn.mlp import mlp
+
+__all__ = [
+    "ActionSpace",
+    "Actor",
+    "ConcatCritic",
+    "GATEncoder",
+    "GraphAttentionLayer",
+    "LocalCritic",
+    "MLPEncoder",
+    "NeighbourGAT",
+    "ObstacleEncoder",
+    "Policy",
+    "SelfEncoder",
+    "SetCritic",
+    "mlp",
+]

@@ -1,0 +1,242 @@
+"""Observation encoders: one drone's padded, masked observation → its embedding z_i.
+
+``GATEncoder`` is LDE-MADDPG's state feature learning network (paper eq. 7–10,
+SPEC §11) plus the two parts SPEC §11 adds: an obstacle encoder and a self
+encoder, joined by a linear layer into z_i ∈ R^{embed_dim}. ``MLPEncoder`` is
+plain MADDPG's flat padded observation through an MLP (SPEC §12).
+
+Both are shared by all drones and act on ``(B, N, …)`` tensors from
+:class:`ldectl.sim.types.Observation`; ``GATEncoder`` is invariant to the
+order and the amount of padding of neighbour and obstacle slots, and works
+for any N, K and M (zero included). Entries whose mask is False are replaced
+by zeros before anything reads them, so padding may hold any value, even NaN.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ldectl.nn.mlp import mlp
+from ldectl.sim.types import NEIGHBOUR_DIM, OBSTACLE_DIM, SELF_DIM, Observation
+
+LEAKY_SLOPE = 0.2  # negative slope of the attention logits' LeakyReLU (the usual GAT value, ours)
+
+
+def _masked(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``values (..., S, F)`` with every slot whose ``mask (..., S)`` is False set to 0."""
+    return torch.where(mask.unsqueeze(-1), values, torch.zeros((), dtype=values.dtype, device=values.device))
+
+
+class GraphAttentionLayer(nn.Module):
+    """One multi-head graph-attention layer (paper eq. 8–9) on small dense graphs.
+
+    Every valid node j updates from all valid nodes k of its graph, itself
+    included: h_j' = ELU(‖_heads Σ_k α_jk W h_k + b), with
+    α_jk = softmax_k LeakyReLU(aᵀ[W h_j ‖ W h_k]). The score splits into a
+    receiver and a sender part, so the (T × T) logits cost one broadcast add.
+
+    ``forward(h (S, T, in_dim), node_mask (S, T) bool) -> (S, T, heads·head_dim)``.
+    Each graph needs at least one valid node (the caller's self node); rows of
+    invalid nodes are computed but meaningless and never influence valid ones.
+    """
+
+    def __init__(self, in_dim: int, head_dim: int, heads: int) -> None:
+        super().__init__()
+        self.heads, self.head_dim = heads, head_dim
+        self.linear = nn.Linear(in_dim, heads * head_dim, bias=False)
+        self.att_receiver = nn.Parameter(torch.empty(heads, 1, head_dim))  # a's first half, one row per head
+        self.att_sender = nn.Parameter(torch.empty(heads, 1, head_dim))  # a's second half
+        self.bias = nn.Parameter(torch.zeros(heads * head_dim))
+        for p in (self.att_receiver, self.att_sender):
+            nn.init.xavier_uniform_(p.view(heads, head_dim))
+
+    @property
+    def out_dim(self) -> int:
+        return self.heads * self.head_dim
+
+    def _score_matrix(self) -> torch.Tensor:
+        """(2H, H·D): one matmul gives every head's receiver and sender score of every node."""
+        return torch.cat([torch.block_diag(*self.att_receiver), torch.block_diag(*self.att_sender)], dim=0)
+
+    def forward(self, h: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
+        s, t, _ = h.shape
+        wh = self.linear(h)  # (S, T, H·D)
+        receiver, sender = (wh @ self._score_matrix().T).transpose(1, 2).split(self.heads, dim=1)  # (S, H, T) each
+        # Logits are laid out (S, H, T_k, T_j), senders first: CPU softmax over a
+        # short non-last axis vectorises along the last one and is ~1.5x faster.
+        logits = F.leaky_relu(sender.unsqueeze(-1) + receiver.unsqueeze(-2), LEAKY_SLOPE)
+        logits = logits.masked_fill(~node_mask[:, None, :, None], float("-inf"))
+        alpha = torch.softmax(logits, dim=-2)  # α_jk, normalised over senders k
+        values = wh.view(s, t, self.heads, self.head_dim).transpose(1, 2).contiguous()  # (S, H, T, D)
+        out = alpha.transpose(-1, -2) @ values  # (S, H, T_j, D)
+        if out.requires_grad and out.device.type == "cpu":
+            # CPU bmm loops over the batch one tiny matrix at a time when the
+            # incoming gradient is strided (it is, after the transpose below);
+            # a contiguous gradient takes the batched kernel, about 3x faster.
+            out.register_hook(torch.Tensor.contiguous)
+        return F.elu(out.transpose(1, 2).reshape(s, t, self.out_dim) + self.bias)
+
+
+class NeighbourGAT(nn.Module):
+    """Graph attention over each drone's neighbourhood, mean-pooled (paper eq. 7–10).
+
+    Drone i's graph is its star of K+1 nodes: itself with features
+    [0, v_i] and each observed neighbour j with [p_j − p_i, v_j] (eq. 7),
+    all relative to i. The paper leaves the edge set open; here every valid
+    node of the star attends to every valid node (i's neighbours are all
+    within its sensing range, so at most 2·r_sense apart), which is eq. 8–9
+    on a per-drone local graph. All B·N stars are batched as (B·N, K+1, ·)
+    tensors, and layers ≥ 2 update the same K+1 tokens of the local star,
+    not the neighbours' own stars. The output mean-pools the final features
+    of the *neighbour* nodes only (eq. 10 sums over N_i); a drone with no
+    neighbour gets zeros, and its own state reaches z_i through the self
+    encoder. Attention costs B·N·heads·(K+1)² logits per layer.
+
+    ``forward(self_velocity (B, N, 3), neighbours (B, N, K, 6), mask (B, N, K)) -> (B, N, out_dim)``.
+    """
+
+    def __init__(self, width: int, layers: int, heads: int) -> None:
+        super().__init__()
+        head_dim = math.ceil(width / heads)
+        dims = [NEIGHBOUR_DIM] + [heads * head_dim] * layers
+        self.layers = nn.ModuleList(GraphAttentionLayer(d, head_dim, heads) for d in dims[:-1])
+        self.out_dim = heads * head_dim
+
+    def forward(self, self_velocity: torch.Tensor, neighbours: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b, n, k, f = neighbours.shape
+        self_node = torch.cat([torch.zeros_like(self_velocity), self_velocity], dim=-1)
+        nodes = torch.cat([self_node.unsqueeze(2), _masked(neighbours, mask)], dim=2).reshape(b * n, k + 1, f)
+        present = torch.ones((b, n, 1), dtype=torch.bool, device=mask.device)
+        node_mask = torch.cat([present, mask], dim=2).reshape(b * n, k + 1)
+        h = nodes
+        for layer in self.layers:
+            h = layer(h, node_mask)
+        h = h.view(b, n, k + 1, self.out_dim)[:, :, 1:]
+        count = mask.sum(-1, keepdim=True).clamp_min(1).to(h.dtype)
+        return _masked(h, mask).sum(2) / count
+
+
+class ObstacleEncoder(nn.Module):
+    """Multi-head attention pooling over a drone's observed obstacles (ours, SPEC §11).
+
+    Each obstacle token [p_k − p_i, v_k, r_k] goes through a shared MLP; a
+    linear score per head weights the valid tokens (softmax over the drone's
+    obstacles), so the nearest or fastest-closing obstacle can dominate. A
+    drone that sees no obstacle gets zeros.
+
+    ``forward(obstacles (B, N, M, 7), mask (B, N, M)) -> (B, N, out_dim)``.
+    """
+
+    def __init__(self, width: int, heads: int) -> None:
+        super().__init__()
+        self.heads, self.head_dim = heads, math.ceil(width / heads)
+        self.out_dim = self.heads * self.head_dim
+        self.token = mlp(OBSTACLE_DIM, [self.out_dim], self.out_dim, activate_output=True)
+        self.score = nn.Linear(self.out_dim, heads)
+
+    def forward(self, obstacles: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b, n, m, _ = obstacles.shape
+        tokens = self.token(_masked(obstacles, mask))  # (B, N, M, W)
+        seen = mask.any(-1, keepdim=True)  # (B, N, 1)
+        # A drone with no obstacle softmaxes over its (zeroed) padding instead of
+        # over nothing, which would give NaN; its result is replaced by zeros.
+        keys = mask | ~seen
+        logits = self.score(tokens).masked_fill(~keys.unsqueeze(-1), float("-inf"))
+        weights = torch.softmax(logits, dim=2)  # (B, N, M, H)
+        values = tokens.view(b, n, m, self.heads, self.head_dim)
+        pooled = (weights.unsqueeze(-1) * values).sum(2).reshape(b, n, self.out_dim)
+        return torch.where(seen, pooled, torch.zeros((), dtype=pooled.dtype, device=pooled.device))
+
+
+class SelfEncoder(nn.Module):
+    """MLP over a drone's own features (velocity, slot and goal offsets, scaled position).
+
+    ``forward(self_features (B, N, 12)) -> (B, N, out_dim)``.
+    """
+
+    def __init__(self, width: int) -> None:
+        super().__init__()
+        self.net = mlp(SELF_DIM, [width], width, activate_output=True)
+        self.out_dim = width
+
+    def forward(self, self_features: torch.Tensor) -> torch.Tensor:
+        return self.net(self_features)
+
+
+class GATEncoder(nn.Module):
+    """LDE-MADDPG's encoder: [self MLP, neighbour GAT, obstacle pooling] → linear → z_i.
+
+    ``forward(obs: Observation) -> z (B, N, embed_dim)``; each part is ``width``
+    wide (default ``embed_dim``, rounded up to a multiple of ``heads``).
+    """
+
+    def __init__(self, embed_dim: int, layers: int, heads: int, width: int | None = None) -> None:
+        super().__init__()
+        width = width or embed_dim
+        self.self_encoder = SelfEncoder(width)
+        self.neighbour_encoder = NeighbourGAT(width, layers, heads)
+        self.obstacle_encoder = ObstacleEncoder(width, heads)
+        parts = self.self_encoder.out_dim + self.neighbour_encoder.out_dim + self.obstacle_encoder.out_dim
+        self.join = nn.Linear(parts, embed_dim)
+        self.embed_dim = embed_dim
+
+    def forward(self, obs: Observation) -> torch.Tensor:
+        own = self.self_encoder(obs.self_features)
+        velocity = obs.self_features[..., 0:3]
+        neighbourhood = self.neighbour_encoder(velocity, obs.neighbours, obs.neighbour_mask)
+        obstacles = self.obstacle_encoder(obs.obstacles, obs.obstacle_mask)
+        return self.join(torch.cat([own, neighbourhood, obstacles], dim=-1))
+
+
+def _fit_slots(values: torch.Tensor, mask: torch.Tensor, slots: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pad ``values (B, N, S, F)`` / ``mask (B, N, S)`` with empty slots, or keep the first ``slots``.
+
+    Slots are sorted nearest first, so truncation keeps the nearest entries.
+    """
+    have = values.shape[2]
+    if have >= slots:
+        return values[:, :, :slots], mask[:, :, :slots]
+    b, n, _, f = values.shape
+    values = torch.cat([values, values.new_zeros((b, n, slots - have, f))], dim=2)
+    mask = torch.cat([mask, mask.new_zeros((b, n, slots - have))], dim=2)
+    return values, mask
+
+
+class MLPEncoder(nn.Module):
+    """Plain MADDPG's encoder: the flat padded observation through an MLP (SPEC §12).
+
+    Input per drone: self (12) + K·6 neighbour features + K mask bits + M·7
+    obstacle features + M mask bits, masked slots zeroed; K and M are fixed
+    at construction. An observation with other padding is fitted to them
+    (extra empty slots appended, or only the K / M nearest kept), so a
+    checkpoint still runs under another K or M, with less information.
+
+    ``forward(obs: Observation) -> z (B, N, embed_dim)``.
+    """
+
+    def __init__(self, embed_dim: int, max_neighbours: int, max_obstacles: int, hidden: tuple[int, ...] | None = None) -> None:
+        super().__init__()
+        self.max_neighbours, self.max_obstacles = max_neighbours, max_obstacles
+        in_dim = SELF_DIM + max_neighbours * (NEIGHBOUR_DIM + 1) + max_obstacles * (OBSTACLE_DIM + 1)
+        self.net = mlp(in_dim, hidden if hidden is not None else (2 * embed_dim,), embed_dim)
+        self.embed_dim = embed_dim
+
+    def forward(self, obs: Observation) -> torch.Tensor:
+        neighbours, neighbour_mask = _fit_slots(obs.neighbours, obs.neighbour_mask, self.max_neighbours)
+        obstacles, obstacle_mask = _fit_slots(obs.obstacles, obs.obstacle_mask, self.max_obstacles)
+        dtype = obs.self_features.dtype
+        flat = torch.cat(
+            [
+                obs.self_features,
+                _masked(neighbours, neighbour_mask).flatten(2),
+                neighbour_mask.to(dtype),
+                _masked(obstacles, obstacle_mask).flatten(2),
+                obstacle_mask.to(dtype),
+            ],
+            dim=-1,
+        )
+        return self.net(flat)

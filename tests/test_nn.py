@@ -1,0 +1,194 @@
+"""Encoders, actor and critics: invariances, padding, swarm sizes, action spaces."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from ldectl.nn import ActionSpace, Actor, ConcatCritic, GATEncoder, LocalCritic, MLPEncoder, Policy, SetCritic
+from ldectl.sim.types import Observation
+from ldectl.specs.scenario import DroneSpec
+
+EMBED = 16
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """These tensors are tiny: one intra-op thread is faster, and immune to a busy machine's oversubscription."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def random_obs(b: int, n: int, k: int, m: int, seed: int = 0, p_neighbour: float = 0.6, p_obstacle: float = 0.5) -> Observation:
+    """Observations with random masks; padded slots hold zeros, as the simulator writes them."""
+    g = torch.Generator().manual_seed(seed)
+    neighbour_mask = torch.rand(b, n, k, generator=g) < p_neighbour
+    obstacle_mask = torch.rand(b, n, m, generator=g) < p_obstacle
+    return Observation(
+        self_features=torch.randn(b, n, 12, generator=g),
+        neighbours=torch.randn(b, n, k, 6, generator=g) * neighbour_mask.unsqueeze(-1),
+        neighbour_mask=neighbour_mask,
+        obstacles=torch.randn(b, n, m, 7, generator=g) * obstacle_mask.unsqueeze(-1),
+        obstacle_mask=obstacle_mask,
+    )
+
+
+def make_policy(encoder: str = "gat", drone: DroneSpec | None = None, k: int = 8, m: int = 4, seed: int = 0) -> Policy:
+    torch.manual_seed(seed)
+    space = ActionSpace.from_drone(drone or DroneSpec())
+    enc = GATEncoder(EMBED, layers=2, heads=2) if encoder == "gat" else MLPEncoder(EMBED, k, m)
+    return Policy(enc, Actor(EMBED, [32, 32], space))
+
+
+def permute_drones(obs: Observation, perm: torch.Tensor) -> Observation:
+    return obs.map(lambda t: t[:, perm])
+
+
+def test_permuting_drones_permutes_actions_and_leaves_the_set_critic_unchanged() -> None:
+    obs = random_obs(3, 7, 5, 3)
+    policy = make_policy()
+    critic = SetCritic(EMBED, 3, [32, 32], action_scale=10.0)
+    local = LocalCritic(EMBED, 3, [32, 32], action_scale=10.0)
+    perm = torch.randperm(7, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        z, actions = policy.embed(obs), policy(obs)
+        z_p, actions_p = policy.embed(permute_drones(obs, perm)), policy(permute_drones(obs, perm))
+        torch.testing.assert_close(actions_p, actions[:, perm], atol=1e-5, rtol=0)
+        torch.testing.assert_close(critic(z_p, actions_p), critic(z, actions), atol=1e-5, rtol=0)
+        torch.testing.assert_close(local(z_p, actions_p), local(z, actions)[:, perm], atol=1e-5, rtol=0)
+
+
+def _pad(obs: Observation, extra_k: int, extra_m: int, fill: float) -> Observation:
+    """The same observation with extra masked slots holding ``fill`` (garbage) values."""
+    b, n, _ = obs.self_features.shape
+
+    def grow(values: torch.Tensor, mask: torch.Tensor, extra: int) -> tuple[torch.Tensor, torch.Tensor]:
+        pad = torch.full((b, n, extra, values.shape[-1]), fill)
+        return torch.cat([values, pad], dim=2), torch.cat([mask, torch.zeros(b, n, extra, dtype=torch.bool)], dim=2)
+
+    neighbours, neighbour_mask = grow(obs.neighbours, obs.neighbour_mask, extra_k)
+    obstacles, obstacle_mask = grow(obs.obstacles, obs.obstacle_mask, extra_m)
+    return Observation(obs.self_features, neighbours, neighbour_mask, obstacles, obstacle_mask)
+
+
+def test_gat_encoder_ignores_slot_order_padding_and_garbage_under_the_mask() -> None:
+    obs = random_obs(4, 6, 5, 3, seed=2)
+    encoder = make_policy().encoder
+    g = torch.Generator().manual_seed(3)
+    # shuffle the neighbour and obstacle slots (masks with them)
+    kp, mp = torch.randperm(5, generator=g), torch.randperm(3, generator=g)
+    shuffled = Observation(
+        obs.self_features,
+        obs.neighbours[:, :, kp],
+        obs.neighbour_mask[:, :, kp],
+        obs.obstacles[:, :, mp],
+        obs.obstacle_mask[:, :, mp],
+    )
+    # garbage (even NaN) in every masked slot
+    garbage = Observation(
+        obs.self_features,
+        torch.where(obs.neighbour_mask.unsqueeze(-1), obs.neighbours, torch.randn(obs.neighbours.shape, generator=g) * 1e3),
+        obs.neighbour_mask,
+        torch.where(obs.obstacle_mask.unsqueeze(-1), obs.obstacles, torch.tensor(float("nan"))),
+        obs.obstacle_mask,
+    )
+    with torch.no_grad():
+        reference = encoder(obs)
+        for variant in (shuffled, garbage, _pad(obs, 4, 2, 0.0), _pad(obs, 3, 5, 77.0), _pad(obs, 1, 1, float("nan"))):
+            torch.testing.assert_close(encoder(variant), reference, atol=1e-5, rtol=0)
+
+
+def test_empty_neighbourhood_and_no_obstacles_equal_zero_slots() -> None:
+    obs = random_obs(2, 5, 4, 3, seed=4, p_neighbour=0.0, p_obstacle=0.0)
+    empty = Observation(
+        obs.self_features,
+        torch.zeros(2, 5, 0, 6),
+        torch.zeros(2, 5, 0, dtype=torch.bool),
+        torch.zeros(2, 5, 0, 7),
+        torch.zeros(2, 5, 0, dtype=torch.bool),
+    )
+    encoder = make_policy().encoder
+    with torch.no_grad():
+        torch.testing.assert_close(encoder(obs), encoder(empty), atol=1e-6, rtol=0)
+        pooled = encoder.neighbour_encoder(obs.self_features[..., :3], obs.neighbours, obs.neighbour_mask)
+        assert torch.equal(pooled, torch.zeros_like(pooled))
+        assert torch.equal(
+            encoder.obstacle_encoder(empty.obstacles, empty.obstacle_mask), torch.zeros(2, 5, encoder.obstacle_encoder.out_dim)
+        )
+
+
+def test_neighbours_change_the_embedding() -> None:
+    obs = random_obs(2, 4, 3, 2, seed=5, p_neighbour=1.0)
+    alone = Observation(obs.self_features, obs.neighbours, torch.zeros_like(obs.neighbour_mask), obs.obstacles, obs.obstacle_mask)
+    encoder = make_policy().encoder
+    with torch.no_grad():
+        assert (encoder(obs) - encoder(alone)).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("encoder", ["gat", "mlp"])
+@pytest.mark.parametrize("n", [1, 9, 12, 40])
+@pytest.mark.parametrize("k, m", [(8, 4), (0, 4), (8, 0), (0, 0)])
+def test_policy_runs_for_any_swarm_size_and_empty_slots(encoder: str, n: int, k: int, m: int) -> None:
+    policy = make_policy(encoder, k=k, m=m)
+    with torch.no_grad():
+        actions = policy(random_obs(2, n, k, m, seed=n))
+    assert actions.shape == (2, n, 3)
+    assert torch.isfinite(actions).all()
+
+
+def test_mlp_encoder_fits_other_padding() -> None:
+    policy = make_policy("mlp", k=4, m=2)
+    obs = random_obs(2, 3, 4, 2, seed=6)
+    with torch.no_grad():
+        reference = policy(obs)
+        torch.testing.assert_close(policy(_pad(obs, 3, 2, 5.0)), reference, atol=1e-6, rtol=0)  # extra masked slots dropped
+        assert policy(random_obs(2, 3, 1, 0)).shape == (2, 3, 3)  # fewer slots padded
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+@pytest.mark.parametrize("space", ["ball", "box"])
+def test_actions_stay_in_the_action_space(space: str, dims: int) -> None:
+    drone = DroneSpec(action_space=space, action_dims=dims, v_min=1.0 if space == "box" else 0.0, v_max=10.0)
+    policy = make_policy(drone=drone)
+    with torch.no_grad():
+        policy.actor.net[-1].weight.mul_(1e4)  # drive the squashing into saturation
+        actions = policy(random_obs(8, 9, 8, 4, seed=7))
+    assert actions.shape == (8, 9, dims)
+    if space == "ball":
+        assert actions.norm(dim=-1).max() <= 10.0 * (1 + 1e-6)
+        assert actions.norm(dim=-1).max() > 9.0  # saturated, so close to full speed
+    else:
+        assert actions.min() >= 1.0 and actions.max() <= 10.0
+
+
+def test_ball_squash_keeps_direction_and_has_a_radial_gradient() -> None:
+    space = ActionSpace(kind="ball", dims=3, v_max=10.0)
+    x = torch.tensor([[3.0, 4.0, 0.0], [0.0, 0.0, 0.0], [1e-4, 0.0, 0.0]], requires_grad=True)
+    a = space.squash(x)
+    torch.testing.assert_close(a[0], torch.tensor([0.6, 0.8, 0.0]) * 10.0 * torch.tanh(torch.tensor(5.0)))
+    assert torch.equal(a[1], torch.zeros(3))
+    a.norm(dim=-1)[0].backward()
+    assert torch.isfinite(x.grad).all() and x.grad[0].norm() > 0
+
+
+def test_clip_limits_commands() -> None:
+    ball = ActionSpace(kind="ball", dims=2, v_max=10.0)
+    clipped = ball.clip(torch.tensor([[30.0, 40.0], [1.0, 2.0]]))
+    torch.testing.assert_close(clipped, torch.tensor([[6.0, 8.0], [1.0, 2.0]]))
+    box = ActionSpace(kind="box", dims=2, v_max=10.0, v_min=0.0)
+    assert torch.equal(box.clip(torch.tensor([[-3.0, 12.0]])), torch.tensor([[0.0, 10.0]]))
+
+
+def test_concat_critic_needs_its_swarm_size() -> None:
+    critic = ConcatCritic(EMBED, 3, [32], action_scale=10.0, num_agents=4)
+    assert critic(torch.randn(5, 4, EMBED), torch.randn(5, 4, 3)).shape == (5,)
+    with pytest.raises(ValueError, match="built for 4 drones and got 5"):
+        critic(torch.randn(5, 5, EMBED), torch.randn(5, 5, 3))
+
+
+def test_set_critic_works_for_any_swarm_size() -> None:
+    critic = SetCritic(EMBED, 2, [32, 32], action_scale=10.0)
+    for n in (1, 9, 64):
+        assert critic(torch.randn(3, n, EMBED), torch.randn(3, n, 2)).shape == (3,)
