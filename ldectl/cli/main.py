@@ -40,10 +40,30 @@ def main(
 
 # Command groups: each module's register(app) adds its commands.
 from ldectl.cli import (  # noqa: E402
-    specs as _specs,
+    bench,
+    compare,
+    formations,
+    plot,
+    runs,
+    scenarios,
+    spec,
+    train,
+    validate,
 )
+from ldectl.cli import eval as eval_  # noqa: E402  (the module is named after its command)
 
-for _module in (_specs,):
+for _module in (
+    compare,
+    plot,
+    validate,
+    formations,
+    scenarios,
+    spec,
+    train,
+    runs,
+    eval_,
+    bench,
+):
     _module.register(app)
 
 

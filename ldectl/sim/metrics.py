@@ -68,7 +68,11 @@ STOP_SPEED = 1e-6  # m/s: below this a drone has no direction (a start or a stop
 
 class EpisodeRecorder:
     """Accumulators of B episodes of N drones among M obstacles, environment dimension last
-    (per-drone state (N, B), per drone–obstacle pair (M, N, B)) like :class:`~ldectl.sim.observe.Geometry`."""
+    (per-drone state (N, B), per drone–obstacle pair (M, N, B)) like :class:`~ldectl.sim.observe.Geometry`.
+
+    Flags (collisions, arrival, pending encounters, …) are float 0/1 tensors: on a CPU their
+    products are vectorised where bool logic with comparisons and ``torch.where`` is not.
+    """
 
     def __init__(
         self,
@@ -86,15 +90,14 @@ class EpisodeRecorder:
     ) -> None:
         b, n, m = num_envs, num_agents, num_obstacles
         f = dict(device=device, dtype=dtype)
-        flag = dict(device=device, dtype=torch.bool)
         self.dt, self.collision_distance, self.body_radius = dt, collision_distance, body_radius
         self.power = power
         self.cos_response = math.cos(math.radians(response_angle_deg))
-        self.hit_drone = torch.zeros(n, b, **flag)
-        self.hit_obstacle = torch.zeros(n, b, **flag)
-        self.arrived = torch.zeros(n, b, **flag)
-        self.left_airspace = torch.zeros(n, b, **flag)
-        self.first_arrival_s = torch.full((n, b), math.nan, **f)
+        self.hit_drone_f = torch.zeros(n, b, **f)
+        self.hit_obstacle_f = torch.zeros(n, b, **f)
+        self.arrived_f = torch.zeros(n, b, **f)
+        self.left_airspace_f = torch.zeros(n, b, **f)
+        self.first_arrival_sum = torch.zeros(n, b, **f)  # the time of the one step that arrives (0 before)
         self.energy_j = torch.zeros(n, b, **f)
         self.path_m = torch.zeros(n, b, **f)
         self.min_separation = torch.full((b,), math.inf, **f)
@@ -104,109 +107,119 @@ class EpisodeRecorder:
         self.steps = torch.zeros(b, dtype=torch.int64, device=device)
         self.response_sum_s = torch.zeros(n, b, **f)
         self.answered = torch.zeros(n, b, **f)
-        self.sensed_prev = torch.zeros(m, n, b, **flag)
-        self.pending = torch.zeros(m, n, b, **flag)
+        self.sensed_prev = torch.zeros(m, n, b, **f)
+        self.pending_f = torch.zeros(m, n, b, **f)
         self.encounter_step = torch.zeros(m, n, b, **f)
         self.ref_velocity = torch.zeros(3, m, n, b, **f)
         self.ref_speed = torch.zeros(m, n, b, **f)
+        self.touch_radius = torch.zeros(m, 1, b, **f)  # r_k + r_d: touching below this centre distance
+        self._flag = torch.empty(n, b, **f)
+        self._pair_flag = torch.empty(m, n, b, **f)
 
-    def reset(self, ids: torch.Tensor, sensed: torch.Tensor) -> None:
-        """Clear environments ``ids`` (k,); ``sensed`` (M, N, k): obstacles in range at the spawn."""
-        for t in (self.hit_drone, self.hit_obstacle, self.arrived, self.left_airspace, self.pending):
-            t[..., ids] = False
-        for t in (self.energy_j, self.path_m, self.formation_error, self.episode_reward, self.steps, self.response_sum_s,
-                  self.answered, self.encounter_step, self.ref_velocity, self.ref_speed):
+    @property
+    def arrived(self) -> torch.Tensor:
+        """(N, B) bool: drones that have been within ε of their slot this episode."""
+        return self.arrived_f > 0.5
+
+    def reset(self, ids: torch.Tensor, sensed: torch.Tensor, obstacle_radius_t: torch.Tensor) -> None:
+        """Clear environments ``ids`` (k,); ``sensed`` (M, N, k): obstacles in range at the spawn;
+        ``obstacle_radius_t`` (M, B) every env's radii."""
+        for t in (self.hit_drone_f, self.hit_obstacle_f, self.arrived_f, self.left_airspace_f, self.pending_f,
+                  self.first_arrival_sum, self.energy_j, self.path_m, self.formation_error, self.episode_reward,
+                  self.steps, self.response_sum_s, self.answered, self.encounter_step, self.ref_velocity,
+                  self.ref_speed):
             t[..., ids] = 0
-        self.first_arrival_s[..., ids] = math.nan
         self.min_separation[ids] = math.inf
         self.min_clearance[ids] = math.inf
-        self.sensed_prev[..., ids] = sensed
+        self.sensed_prev[..., ids] = sensed.to(self.sensed_prev.dtype)
+        torch.add(obstacle_radius_t[:, None, :], self.body_radius, out=self.touch_radius)
 
     def update(
         self,
         *,
         live: torch.Tensor,
-        step: torch.Tensor,
+        live_f: torch.Tensor,
+        step_f: torch.Tensor,
         time: torch.Tensor,
         velocity: torch.Tensor,
         geo: Geometry,
-        obstacle_radius_t: torch.Tensor,
         at_slot: torch.Tensor,
         outside: torch.Tensor,
         team_reward: torch.Tensor,
     ) -> None:
         """Fold one step into the accumulators of the environments still running.
 
-        ``live`` (B,) bool; ``step`` (B,) int64 and ``time`` (B,) after the step;
-        ``velocity`` (3, N, B) planes; ``geo`` the step's geometry; ``obstacle_radius_t``
-        (M, B); ``at_slot``, ``outside`` (N, B) bool; ``team_reward`` (B,).
+        ``live`` (B,) bool and ``live_f`` the same as 0/1 floats; ``step_f`` (B,) steps and ``time`` (B,)
+        seconds after the step; ``velocity`` (3, N, B) planes; ``geo`` the step's geometry;
+        ``at_slot``, ``outside`` (N, B) float 0/1; ``team_reward`` (B,).
         """
-        dtype = self.energy_j.dtype
+        flag = self._flag
         if geo.nearest is not None:
-            self.hit_drone |= (geo.nearest < self.collision_distance) & live
+            torch.lt(geo.nearest, self.collision_distance, out=flag)
+            torch.maximum(self.hit_drone_f, flag.mul_(live_f), out=self.hit_drone_f)
             sep = torch.where(live, geo.nearest.amin(0), math.inf)
             torch.minimum(self.min_separation, sep, out=self.min_separation)
         if geo.obstacle_dist is not None:
-            touching = geo.obstacle_dist < (obstacle_radius_t + self.body_radius)[:, None, :]
-            self.hit_obstacle |= touching.any(0) & live
+            touching = torch.lt(geo.obstacle_dist, self.touch_radius, out=self._pair_flag).amax(0)
+            torch.maximum(self.hit_obstacle_f, touching.mul_(live_f), out=self.hit_obstacle_f)
             clear = torch.where(live, geo.obstacle_surface.amin((0, 1)), math.inf)
             torch.minimum(self.min_clearance, clear, out=self.min_clearance)
         vx, vy, vz = velocity[0], velocity[1], velocity[2]
         horizontal_sq = (vx * vx).addcmul_(vy, vy)
         speed = horizontal_sq.addcmul(vz, vz).sqrt_()
-        flying = (~self.arrived & live).to(dtype)  # still on its way before this step
+        flying = torch.rsub(self.arrived_f, 1.0).mul_(live_f)  # still on its way before this step
         self.energy_j.addcmul_(self.power.power_from(horizontal_sq, vz), flying, value=self.dt)
-        newly = at_slot & ~self.arrived & live
-        torch.where(newly, time, self.first_arrival_s, out=self.first_arrival_s)
-        self.arrived |= newly
-        live_f = live.to(dtype)
+        newly = flying.mul_(at_slot)
+        self.first_arrival_sum.addcmul_(newly, time)
+        self.arrived_f.add_(newly)
         self.path_m.addcmul_(speed, live_f, value=self.dt)
-        self.left_airspace |= outside & live
+        torch.maximum(self.left_airspace_f, outside * live_f, out=self.left_airspace_f)
         torch.where(live, geo.slot_dist.mean(0), self.formation_error, out=self.formation_error)
         self.episode_reward.addcmul_(team_reward, live_f)
         self.steps += live
         if geo.obstacle_sensed is not None:
-            self._encounters(live, step, velocity, speed, geo.obstacle_sensed)
+            self._encounters(live_f, step_f, velocity, speed, geo.obstacle_sensed)
 
-    def _encounters(self, live: torch.Tensor, step: torch.Tensor, velocity: torch.Tensor, speed: torch.Tensor,
+    def _encounters(self, live_f: torch.Tensor, step_f: torch.Tensor, velocity: torch.Tensor, speed: torch.Tensor,
                     sensed: torch.Tensor) -> None:
         # pending encounters answered by this step's velocity
         ref = self.ref_velocity
         dot = ref[0] * velocity[0]
         dot.addcmul_(ref[1], velocity[1]).addcmul_(ref[2], velocity[2])
-        turned = dot < (self.ref_speed * speed).mul_(self.cos_response)
-        start_stop = (self.ref_speed <= STOP_SPEED) != (speed <= STOP_SPEED)
-        answered = (turned | start_stop) & self.pending & live
-        step_f = step.to(self.encounter_step.dtype)
+        turned = torch.lt(dot, (self.ref_speed * speed).mul_(self.cos_response), out=dot)
+        ref_stopped = torch.le(self.ref_speed, STOP_SPEED, out=self._pair_flag)
+        stopped = torch.le(speed, STOP_SPEED, out=self._flag)
+        start_stop = torch.ne(ref_stopped, stopped, out=ref_stopped)
+        answered = torch.maximum(turned, start_stop, out=turned).mul_(self.pending_f).mul_(live_f)
         waited = (step_f - self.encounter_step).mul_(answered)
         self.response_sum_s.add_(waited.sum(0), alpha=self.dt)
         self.answered += answered.sum(0)
-        self.pending &= ~answered
-        # obstacles entering the sensing range of drones still on their way; x·(1 − new) + y·new
-        # selects exactly and is several times cheaper than a broadcasting torch.where on a CPU
-        new = sensed & ~self.sensed_prev & ~self.pending & ~self.arrived & live
-        take = new.to(ref.dtype)
-        keep = 1.0 - take
-        self.encounter_step.mul_(keep).addcmul_(take, step_f)
-        ref.mul_(keep).addcmul_(take, velocity[:, None])
-        self.ref_speed.mul_(keep).addcmul_(take, speed)
-        self.pending |= new
+        self.pending_f.sub_(answered)
+        # obstacles entering the sensing range of drones still on their way: sensed ∧ ¬sensed_prev ∧ ¬pending
+        # as 0/1 floats is (sensed − sensed_prev − pending)⁺; x·(1 − new) + y·new selects exactly
+        go = torch.rsub(self.arrived_f, 1.0).mul_(live_f)
+        new = (sensed - self.sensed_prev).sub_(self.pending_f).clamp_min_(0.0).mul_(go)
+        keep = torch.rsub(new, 1.0)
+        self.encounter_step.mul_(keep).addcmul_(new, step_f)
+        ref.mul_(keep).addcmul_(new, velocity[:, None])
+        self.ref_speed.mul_(keep).addcmul_(new, speed)
+        self.pending_f.add_(new)
         self.sensed_prev.copy_(sensed)
 
     def collided(self) -> torch.Tensor:
         """(N, B) bool: drones with at least one collision this episode."""
-        return self.hit_drone | self.hit_obstacle
+        return torch.maximum(self.hit_drone_f, self.hit_obstacle_f) > 0.5
 
     def finished(self, ids: torch.Tensor, seeds: torch.Tensor, has_obstacles: bool) -> dict[str, torch.Tensor]:
         """Per-episode values of environments ``ids`` (k,): each key of :data:`RECORD_KEYS` → (k,) tensor
         (float64; ``steps`` and ``seed`` int64)."""
         f64 = torch.float64
-        hit_d, hit_o = self.hit_drone[:, ids], self.hit_obstacle[:, ids]
+        hit_d, hit_o = self.hit_drone_f[:, ids] > 0.5, self.hit_obstacle_f[:, ids] > 0.5
         hit = hit_d | hit_o
-        arrived = self.arrived[:, ids]
+        arrived = self.arrived_f[:, ids] > 0.5
         completed = arrived & ~hit
         success = completed.all(0)
-        first = self.first_arrival_s[:, ids].to(f64)
+        first = torch.where(arrived, self.first_arrival_sum[:, ids], math.nan).to(f64)
         n_arrived = arrived.sum(0)
         arrival_mean = torch.where(arrived, first, 0.0).sum(0) / n_arrived
         energy_kj = self.energy_j[:, ids].to(f64) / 1000.0
@@ -227,12 +240,12 @@ class EpisodeRecorder:
             "energy_kj": energy_kj.mean(0),
             "swarm_energy_kj": energy_kj.sum(0),
             "response_time_s": torch.where(answered > 0, self.response_sum_s[:, ids].to(f64).sum(0) / answered, nan),
-            "unanswered_encounters": self.pending[..., ids].sum((0, 1)).to(f64),
+            "unanswered_encounters": self.pending_f[..., ids].to(f64).sum((0, 1)),
             "formation_error_m": self.formation_error[ids].to(f64),
             "min_separation_m": torch.where(torch.isinf(min_sep), nan, min_sep),
             "min_clearance_m": torch.where(torch.isinf(min_clear), nan, min_clear) if has_obstacles else nan,
             "path_length_m": self.path_m[:, ids].to(f64).mean(0),
-            "boundary_violation_rate": self.left_airspace[:, ids].to(f64).mean(0),
+            "boundary_violation_rate": self.left_airspace_f[:, ids].to(f64).mean(0),
             "episode_reward": self.episode_reward[ids].to(f64),
             "steps": self.steps[ids].clone(),
             "seed": seeds[ids].clone(),

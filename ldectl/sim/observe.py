@@ -1,6 +1,6 @@
 """Geometry of one state and the observation built from it (SPEC §6).
 
-:func:`measure` computes, once per step, every distance the step needs — drone–
+:class:`Measurer` computes, once per step, every distance the step needs — drone–
 drone squared distances, the nearest neighbours, drone–obstacle centre and
 surface distances, the nearest sensed obstacles, the distance to the slots —
 and the observation, the reward and the metrics all read that one
@@ -12,15 +12,27 @@ reduction over drones or obstacles is a sum of whole planes. On a CPU this is
 several times faster than reducing over short trailing dimensions. Only the
 observation (and what the step returns) is laid out ``(B, …)``.
 
+Flags inside the step are float 0/1 tensors, not bools: on CPUs a comparison
+that writes floats, and products of 0/1 floats, are vectorised, while bool
+results, bool conversions and ``torch.where`` are several times slower.
+
 Membership is inclusive: neighbour j is sensed when ‖p_j − p_i‖ ≤ r_sense,
 obstacle k when its surface is: ‖c_k − p_i‖ − r_k ≤ r_sense. The K (M) nearest
 are kept, nearest first (ties, and distances equal to about 1 part in 10⁵,
 go to the lower index); unsensed or missing entries are zero with a False mask.
+
+Ranking: each candidate gets a unique int32 key, the float32 bit pattern of its
+distance (ordered like the value for non-negative floats) with its lowest bits
+replaced by its index, and every key of an unsensed candidate pushed past all
+sensed ones. For a handful of candidates a sorting network of plane-wise
+``minimum``/``maximum`` sorts them (pruned to the comparators the first K ranks
+need); for many, :func:`nearest_first` takes K rounds of a plane-wise minimum.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import torch
 
@@ -29,6 +41,7 @@ from ldectl.sim.types import NEIGHBOUR_DIM, OBSTACLE_DIM, Observation
 _I32_MAX = torch.iinfo(torch.int32).max
 _BEYOND = 1e30  # added to values past the limit (finite in float32)
 _BEYOND_KEY = int(torch.tensor(_BEYOND, dtype=torch.float32).view(torch.int32)) & ~0xFFFF  # below any key of such a value
+_MAX_NETWORK = 64  # comparators: above this, rank with K rounds of a plane-wise minimum
 
 
 @dataclass(frozen=True)
@@ -48,23 +61,20 @@ class Geometry:
 
     - ``position`` (3, N, B): coordinate planes of the drones
     - ``nearest`` (N, B): distance to the nearest other drone (None when N = 1)
-    - ``near_idx`` (k, N, B) int32: the k nearest other drones, nearest first; ``near_seen``
-      (k, N, B) bool: within r_sense (None when no neighbour is observed)
+    - ``near_key`` (N, K_max, B) int32: ranked neighbour keys (None when no neighbour is observed)
     - ``obstacle_dist`` (M, N, B): centre distance; ``obstacle_surface``: minus the radius,
-      +inf for padding; ``obstacle_sensed`` (M, N, B) bool (all three None when M = 0)
-    - ``obstacle_idx``, ``obstacle_seen`` (m, N, B): the m = min(M_max, M) nearest by surface
+      +inf for padding; ``obstacle_sensed`` (M, N, B) float 0/1 (all three None when M = 0)
+    - ``obstacle_key`` (N, M_max, B) int32: ranked obstacle keys (None when no obstacle is observed)
     - ``slot_dist`` (N, B): distance to the assigned slot
     """
 
     position: torch.Tensor
     nearest: torch.Tensor | None
-    near_idx: torch.Tensor | None
-    near_seen: torch.Tensor | None
+    near_key: torch.Tensor | None
     obstacle_dist: torch.Tensor | None
     obstacle_surface: torch.Tensor | None
     obstacle_sensed: torch.Tensor | None
-    obstacle_idx: torch.Tensor | None
-    obstacle_seen: torch.Tensor | None
+    obstacle_key: torch.Tensor | None
     slot_dist: torch.Tensor
 
 
@@ -78,8 +88,6 @@ def nearest_first(values: torch.Tensor, beyond: torch.Tensor, k: int) -> tuple[t
     value for non-negative floats) then has its lowest bits replaced by its index,
     giving unique int32 keys, and k rounds of a plane-wise minimum knock the chosen
     key out. Ties (and values within about 1 part in 10⁵) go to the lower index.
-    torch.topk/sort over a short trailing dimension cost several times more on a
-    CPU, and this is exact about ties on every device.
     """
     c = values.shape[0]
     bits = max(1, (c - 1).bit_length())
@@ -101,121 +109,216 @@ def planes(x: torch.Tensor) -> torch.Tensor:
     return x.permute(2, 1, 0).contiguous()
 
 
-def measure(
-    position: torch.Tensor,
-    slot_planes: torch.Tensor,
-    obstacle_position: torch.Tensor,
-    obstacle_radius_t: torch.Tensor,
-    obstacle_pad_t: torch.Tensor,
-    self_inf: torch.Tensor,
-    near_k: int,
-    obstacle_k: int,
-    sense_radius: float,
-    radius_offset: float,
-) -> Geometry:
-    """Distances of the state ``position`` (B, N, 3).
+@cache
+def sorting_network(n: int, k: int) -> tuple[tuple[int, int], ...]:
+    """Comparators (a, b), a < b, of Batcher's odd-even merge sort of ``n`` items that the
+    ``k`` smallest outputs depend on (after each comparator position a holds the smaller)."""
+    pairs: list[tuple[int, int]] = []
+    p = 1
+    while p < n:
+        step = p
+        while step >= 1:
+            for j in range(step % p, n - step, 2 * step):
+                for i in range(min(step, n - j - step)):
+                    if (i + j) // (2 * p) == (i + j + step) // (2 * p):
+                        pairs.append((i + j, i + j + step))
+            step //= 2
+        p *= 2
+    needed, kept = set(range(k)), []
+    for a, b in reversed(pairs):
+        if a in needed or b in needed:
+            kept.append((a, b))
+            needed |= {a, b}
+    return tuple(reversed(kept))
 
-    ``slot_planes`` (3, N, B); ``obstacle_position`` (B, M, 3); ``obstacle_radius_t`` and
-    ``obstacle_pad_t`` (M, B): radii and 0 / +inf for real / padded obstacles;
-    ``self_inf`` (N, N, 1): +inf on the diagonal; ``near_k``, ``obstacle_k``: how many
-    nearest drones / obstacles to rank; ``radius_offset``: at least the largest radius
-    (makes surface distances non-negative for ranking).
+
+class _Ranker:
+    """Ranks C candidates of each of N observers in B envs (candidate planes ``(C, N, B)``) and
+    decodes the ranks into rows of a feature table.
+
+    Keys: the float32 bits of the value with the low ``bits`` bits replaced by the candidate's
+    index ``code`` (C, N or 1, 1), OR-ed with ``limit`` (all high bits) when out of range.
+    Ranks ``k`` = min(C, K_max), padded to ``K_max`` with out-of-range keys.
+    Decoding: candidate ``j`` of a sensed key → row ``hit_base[b] + j``; any other → row
+    ``miss_row[b, i]`` (the observer's own all-zero-after-subtraction row).
     """
-    q = planes(position)
-    n = q.shape[1]
-    r_sq = sense_radius * sense_radius
-    nearest = near_idx = near_seen = None
-    if n > 1:
-        d2 = None
+
+    def __init__(self, c: int, n: int, b: int, kmax: int, code: torch.Tensor, index_range: int,
+                 hit_base: torch.Tensor, miss_row: torch.Tensor) -> None:
+        dev = code.device
+        self.c, self.n, self.b, self.kmax = c, n, b, kmax
+        self.k = min(c, kmax)
+        bits = max(1, (index_range - 1).bit_length())
+        self.low = (1 << bits) - 1
+        self.limit = _I32_MAX & ~self.low  # every key at or above it is out of range
+        self.code = code
+        self.pad = torch.full((n, b), self.limit, dtype=torch.int32, device=dev)
+        pairs = sorting_network(c, self.k)
+        self.pairs = pairs if len(pairs) <= _MAX_NETWORK else None
+        # decoding constants, (B, N, 1): row = miss + ((j + hit − miss) & seen)
+        self.miss = miss_row.to(torch.int32).reshape(b, n, 1)
+        self.shift = (hit_base.to(torch.int32).reshape(b, 1, 1) - self.miss).contiguous()
+
+    def keys(self, values: torch.Tensor, margin: torch.Tensor) -> torch.Tensor:
+        """Keys (C, N, B) of ``values`` (non-negative); out of range where ``margin`` < 0."""
+        v32 = values if values.dtype == torch.float32 else values.to(torch.float32)
+        key = v32.view(torch.int32).bitwise_and(~self.low).bitwise_or_(self.code)
+        if margin.dtype == torch.float32:
+            out = margin.view(torch.int32).bitwise_right_shift(31)
+        else:
+            out = margin.view(torch.int64).bitwise_right_shift(63).to(torch.int32)
+        return key.bitwise_or_(out.bitwise_and_(self.limit))
+
+    def rank(self, key: torch.Tensor) -> torch.Tensor:
+        """(N, K_max, B) int32 keys of ranks 0… (nearest first)."""
+        k = self.k
+        if self.pairs is not None:
+            p = list(key.unbind(0))
+            for a, b in self.pairs:
+                p[a], p[b] = torch.minimum(p[a], p[b]), torch.maximum(p[a], p[b])
+            ranked = p[:k]
+        else:
+            ranked = []
+            work = key.clone()
+            for r in range(k):
+                m = torch.amin(work, dim=0)
+                ranked.append(m)
+                if r + 1 < k:
+                    # the candidate's position along dim 0 is not its code here: find it by equality
+                    work.masked_fill_(work == m, _I32_MAX)
+        ranked = ranked + [self.pad] * (self.kmax - k)
+        return torch.stack(ranked, dim=1)
+
+    def decode(self, ranked: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Table rows (B·N·K_max,) int32 and the mask (B, N, K_max) bool of ranked keys (N, K_max, B)."""
+        n, kmax, b = ranked.shape
+        key = ranked.view(n * kmax, b).t().contiguous().view(b, n, kmax)
+        seen = (key - self.limit).bitwise_right_shift_(31)  # −1 sensed, 0 not
+        rows = key.bitwise_and_(self.low).add_(self.shift).bitwise_and_(seen).add_(self.miss)
+        mask = seen.neg_().to(torch.uint8).view(torch.bool)
+        return rows.view(-1), mask
+
+
+class Measurer:
+    """Geometry of B envs × N drones among M obstacles; holds the constants of the ranking."""
+
+    def __init__(self, num_envs: int, num_agents: int, num_obstacles: int, cfg: SensingConfig, radius_offset: float,
+                 *, device: torch.device, dtype: torch.dtype) -> None:
+        b, n, m = num_envs, num_agents, num_obstacles
+        self.b, self.n, self.m, self.cfg = b, n, m, cfg
+        self.radius_offset = radius_offset
+        self.r_sq = cfg.sense_radius * cfg.sense_radius
+        i32 = dict(device=device, dtype=torch.int32)
+        env = torch.arange(b, **i32)
+        observer = torch.arange(n, **i32)
+        # drone table: rows [0, BN) hold drone j of env b at b·N + j; rows [BN, 2BN) the observers
+        self.near: _Ranker | None = None
+        if n > 1 and cfg.max_neighbours > 0:
+            s = torch.arange(1, n, **i32)[:, None]
+            code = ((observer[None, :] + s) % n)[:, :, None]  # candidate s of observer i: drone (i + s) mod N
+            miss = b * n + env[:, None] * n + observer[None, :]
+            self.near = _Ranker(n - 1, n, b, cfg.max_neighbours, code.contiguous(), n, env * n, miss)
+        # obstacle table: rows [0, BM) hold obstacle k of env b at b·M + k; rows [BM, BM + BN) the observers
+        self.obstacle: _Ranker | None = None
+        if m > 0 and cfg.max_obstacles > 0:
+            code = torch.arange(m, **i32)[:, None, None]
+            miss = b * m + env[:, None] * n + observer[None, :]
+            self.obstacle = _Ranker(m, n, b, cfg.max_obstacles, code, m, env * m, miss)
+        f = dict(device=device, dtype=dtype)
+        self._cand = torch.empty(3, 2 * n - 1, b, **f)  # drone planes, then the first N − 1 again
+
+    def __call__(self, position: torch.Tensor, slot_planes: torch.Tensor, obstacle_planes: torch.Tensor | None,
+                 obstacle_radius_t: torch.Tensor, obstacle_pad_t: torch.Tensor) -> Geometry:
+        """Distances of the state ``position`` (B, N, 3) (any strides).
+
+        ``slot_planes`` (3, N, B); ``obstacle_planes`` (3, M, B) centres (None when M = 0);
+        ``obstacle_radius_t`` and ``obstacle_pad_t`` (M, B): radii and 0 / +inf for real / padded obstacles.
+        """
+        n, b = self.n, self.b
+        cand = self._cand
+        q = cand[:, :n]
+        q.copy_(position.permute(2, 1, 0))
+        nearest = near_key = None
+        if n > 1:
+            cand[:, n:].copy_(cand[:, : n - 1])
+            d2 = None
+            for c in range(3):
+                plane = cand[c]
+                others = plane.as_strided((n - 1, n, b), (b, b, 1), plane.storage_offset() + b)  # [s, i] = drone (i+s) mod N
+                dc = others - plane[:n]
+                d2 = dc.square_() if d2 is None else d2.addcmul_(dc, dc)
+            nearest = torch.amin(d2, dim=0).sqrt_()
+            if self.near is not None:
+                near_key = self.near.rank(self.near.keys(d2, torch.rsub(d2, self.r_sq)))
+        obstacle_dist = obstacle_surface = obstacle_sensed = obstacle_key = None
+        if obstacle_planes is not None and self.m > 0:
+            o = obstacle_planes
+            od2 = None
+            for c in range(3):
+                dc = o[c][:, None, :] - q[c][None, :, :]  # [k, i, b] = c_k − p_i
+                od2 = dc.square_() if od2 is None else od2.addcmul_(dc, dc)
+            obstacle_dist = od2.sqrt_()
+            obstacle_surface = (obstacle_dist - obstacle_radius_t[:, None, :]).add_(obstacle_pad_t[:, None, :])
+            r = self.cfg.sense_radius
+            obstacle_sensed = torch.le(obstacle_surface, r, out=torch.empty_like(obstacle_surface))
+            if self.obstacle is not None:
+                ranker = self.obstacle
+                key = ranker.keys(obstacle_surface + self.radius_offset, torch.rsub(obstacle_surface, r))
+                obstacle_key = ranker.rank(key)
+        slot_d2 = None
         for c in range(3):
-            dc = q[c][:, None, :] - q[c][None, :, :]  # [j, i, b] = p_j − p_i
-            d2 = dc.square_() if d2 is None else d2.addcmul_(dc, dc)
-        d2.add_(self_inf)
-        nearest = torch.amin(d2, dim=0).sqrt_()
-        if near_k > 0:
-            near_idx, near_seen = nearest_first(d2, d2 > r_sq, near_k)
-    obstacle_dist = obstacle_surface = obstacle_sensed = obstacle_idx = obstacle_seen = None
-    m = obstacle_position.shape[1]
-    if m > 0:
-        o = planes(obstacle_position)
-        od2 = None
-        for c in range(3):
-            dc = o[c][:, None, :] - q[c][None, :, :]  # [k, i, b] = c_k − p_i
-            od2 = dc.square_() if od2 is None else od2.addcmul_(dc, dc)
-        obstacle_dist = od2.sqrt_()
-        obstacle_surface = (obstacle_dist - obstacle_radius_t[:, None, :]).add_(obstacle_pad_t[:, None, :])
-        obstacle_sensed = obstacle_surface <= sense_radius
-        if obstacle_k > 0:
-            obstacle_idx, obstacle_seen = nearest_first(obstacle_surface + radius_offset, ~obstacle_sensed, obstacle_k)
-    slot_d2 = None
-    for c in range(3):
-        dc = slot_planes[c] - q[c]
-        slot_d2 = dc.square_() if slot_d2 is None else slot_d2.addcmul_(dc, dc)
-    return Geometry(
-        q, nearest, near_idx, near_seen, obstacle_dist, obstacle_surface, obstacle_sensed, obstacle_idx, obstacle_seen,
-        slot_d2.sqrt_(),
-    )
+            dc = slot_planes[c] - q[c]
+            slot_d2 = dc.square_() if slot_d2 is None else slot_d2.addcmul_(dc, dc)
+        return Geometry(q, nearest, near_key, obstacle_dist, obstacle_surface, obstacle_sensed, obstacle_key,
+                        slot_d2.sqrt_())
 
 
 class ObservationBuilder:
-    """Builds observations of B envs × N drones among M obstacles, reusing its row tables.
+    """Builds observations of B envs × N drones among M obstacles.
 
-    Neighbour and obstacle entries are written as ``rows[j] − rows[i]`` of two
-    row tables picked with ``index_select`` (``[p/s_p, v/s_v, …]`` minus
-    ``[p_i/s_p, 0, …]``); an entry that is not sensed picks the all-zero last row
-    of both, which masks it without a separate pass. On a CPU this beats
-    broadcasting over the short trailing dimensions of the output several times.
+    Neighbour and obstacle entries are rows of a table picked with one
+    ``index_select`` (drones ``[p/s_p, v/s_v]``, obstacles ``[c/s_p, v/s_v, r/s_p]``,
+    and per observer ``[p_i/s_p, 0, …]``), then the observer's ``[p_i/s_p, 0, …]`` is
+    subtracted from every entry by one matrix product. An entry that is not sensed
+    picks the observer's own row, so the subtraction leaves exact zeros: no masking
+    pass. The products only multiply by 0, 1 and −1, so they are exact.
     """
 
-    def __init__(self, num_envs: int, num_agents: int, num_obstacles: int, cfg: SensingConfig, *,
-                 device: torch.device, dtype: torch.dtype) -> None:
-        b, n, m = num_envs, num_agents, num_obstacles
+    def __init__(self, measurer: Measurer, *, device: torch.device, dtype: torch.dtype) -> None:
+        b, n, m, cfg = measurer.b, measurer.n, measurer.m, measurer.cfg
         self.b, self.n, self.m, self.cfg = b, n, m, cfg
-        self.k = min(cfg.max_neighbours, n - 1)
-        self.mo = min(cfg.max_obstacles, m)
+        self.measurer = measurer
         f = dict(device=device, dtype=dtype)
-        i32 = dict(device=device, dtype=torch.int32)
         self.inv_p, self.inv_v = 1.0 / cfg.position_scale, 1.0 / cfg.velocity_scale
-        # row tables, each with an all-zero last row: drones [p, v], obstacles [c, v, r],
-        # observers [p, 0, …] in the width of either
-        self.drone_rows = torch.zeros(b * n + 1, NEIGHBOUR_DIM, **f)
-        self.obstacle_rows = torch.zeros(b * m + 1, OBSTACLE_DIM, **f)
-        self.observer_rows = torch.zeros(b * n + 1, NEIGHBOUR_DIM, **f)
-        self.observer_rows_o = torch.zeros(b * n + 1, OBSTACLE_DIM, **f)
-        env = torch.arange(b, **i32)
-        # row of candidate j of env b is j + offset[b]; minus the zero row so a mask multiply sends misses there
-        self.drone_offset = (env * n - b * n).reshape(1, 1, b)
-        self.obstacle_offset = (env * m - b * m).reshape(1, 1, b)
-        observer = (env[:, None] * n + torch.arange(n, **i32)[None, :] - b * n)[:, :, None]  # (B, N, 1)
-        self.observer_k = observer.expand(b, n, self.k).contiguous()
-        self.observer_m = observer.expand(b, n, self.mo).contiguous()
-        self._scratch: dict[tuple[int, int], tuple[torch.Tensor, torch.Tensor]] = {}
+        kmax, mmax = cfg.max_neighbours, cfg.max_obstacles
+        ip, iv = self.inv_p, self.inv_v
+        # state rows [p, v] (B·N, 6) @ scale → drone rows [p/s_p, v/s_v]; observer rows [p/s_p, 0]
+        self.scale_drone = torch.diag(torch.tensor([ip, ip, ip, iv, iv, iv], **f))
+        self.scale_observer = torch.zeros(6, NEIGHBOUR_DIM, **f)
+        self.scale_observer[:3, :3] = torch.eye(3, **f) * ip
+        self.scale_observer_o = torch.zeros(6, OBSTACLE_DIM, **f)
+        self.scale_observer_o[:3, :3] = torch.eye(3, **f) * ip
+        # −(observer position) into the position columns of every entry
+        self.minus_n = torch.zeros(NEIGHBOUR_DIM, kmax * NEIGHBOUR_DIM, **f)
+        for r in range(kmax):
+            for c in range(3):
+                self.minus_n[c, r * NEIGHBOUR_DIM + c] = -1.0
+        self.minus_o = torch.zeros(OBSTACLE_DIM, mmax * OBSTACLE_DIM, **f)
+        for r in range(mmax):
+            for c in range(3):
+                self.minus_o[c, r * OBSTACLE_DIM + c] = -1.0
+        self.drone_rows = torch.zeros(2 * b * n, NEIGHBOUR_DIM, **f)
+        self.obstacle_rows = torch.zeros(b * m + b * n, OBSTACLE_DIM, **f)
+        self._obstacles_stale = True
 
-    def _pick(self, rows: torch.Tensor, observer_rows: torch.Tensor, idx: torch.Tensor, seen: torch.Tensor,
-              mask: torch.Tensor, offset: torch.Tensor, observer: torch.Tensor, out: torch.Tensor) -> None:
-        """out (B, N, k, F) ← rows[candidate] − observer_rows[observer], zero where not ``seen`` (k, N, B);
-        ``mask`` is ``seen`` laid out (B, N, k)."""
-        zero_row, zero_obs = rows.shape[0] - 1, observer_rows.shape[0] - 1
-        target = (idx + offset).mul_(seen).add_(zero_row).permute(2, 1, 0).reshape(-1)
-        source = (observer * mask).add_(zero_obs).reshape(-1)
-        b, n, k, f = out.shape
-        # picked rows go to buffers kept between steps: fresh multi-megabyte temporaries cost page faults
-        picked, base = self._buffers(rows.shape[1], b * n * k, rows)
-        torch.index_select(rows, 0, target, out=picked)
-        torch.index_select(observer_rows, 0, source, out=base)
-        torch.sub(picked.view(b, n, k, f), base.view(b, n, k, f), out=out)
-
-    def _buffers(self, width: int, count: int, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        key = (width, count)
-        if key not in self._scratch:
-            self._scratch[key] = (like.new_empty(count, width), like.new_empty(count, width))
-        return self._scratch[key]
+    def obstacles_changed(self) -> None:
+        """Obstacle centres, velocities or radii changed: rebuild their rows on the next call."""
+        self._obstacles_stale = True
 
     def __call__(
         self,
         geo: Geometry,
-        position: torch.Tensor,
-        velocity: torch.Tensor,
+        state: torch.Tensor,
         slots: torch.Tensor,
         goal: torch.Tensor,
         low: torch.Tensor,
@@ -224,61 +327,56 @@ class ObservationBuilder:
         obstacle_velocity: torch.Tensor,
         obstacle_radius: torch.Tensor,
     ) -> Observation:
-        """The observation of the state ``position``, ``velocity`` (B, N, 3), slots (B, N, 3).
+        """The observation of ``state`` (B, N, 6) [position, velocity], slots (B, N, 3).
 
         ``inv_extent`` (3,): 2 / (high − low), so (p − low)·inv_extent − 1 lies in [−1, 1] inside Ω.
         Obstacles: centres and velocities (B, M, 3), radii (B, M).
         """
-        b, n, _ = position.shape
-        dev, dtype = position.device, position.dtype
+        b, n = self.b, self.n
+        bn = b * n
+        dev, dtype = state.device, state.dtype
         kmax, mmax = self.cfg.max_neighbours, self.cfg.max_obstacles
         inv_p, inv_v = self.inv_p, self.inv_v
-        bn = b * n
+        position, velocity = state[..., :3], state[..., 3:]
+        rows = state.view(bn, 6)
 
-        p_scaled = position * inv_p
-        v_scaled = velocity * inv_v
-        to_slot, to_goal = (slots - position).mul_(inv_p), (goal - position).mul_(inv_p)
-        feats = torch.cat([v_scaled, to_slot, to_goal, (position - low).mul_(inv_extent).sub_(1.0)], dim=-1)
+        feats = torch.cat([velocity * inv_v, (slots - position).mul_(inv_p), (goal - position).mul_(inv_p),
+                           (position - low).mul_(inv_extent).sub_(1.0)], dim=-1)
 
-        k, m = self.k, self.mo
-        if k > 0 or m > 0:
-            p_flat = p_scaled.reshape(bn, 3)
-        if k == kmax:
+        near = self.measurer.near
+        if near is not None:
+            table = self.drone_rows
+            torch.mm(rows, self.scale_drone, out=table[:bn])
+            torch.mm(rows, self.scale_observer, out=table[bn:])
+            target, neighbour_mask = near.decode(geo.near_key)
             neighbours = torch.empty(b, n, kmax, NEIGHBOUR_DIM, device=dev, dtype=dtype)
+            flat = neighbours.view(-1, NEIGHBOUR_DIM)
+            if dtype == torch.float32:  # copy rows of 6 floats as 3 int64: fewer, wider elements
+                torch.index_select(table.view(torch.int64), 0, target, out=flat.view(torch.int64))
+            else:
+                torch.index_select(table, 0, target, out=flat)
+            neighbours.view(bn, -1).addmm_(table[bn:], self.minus_n)
         else:
             neighbours = torch.zeros(b, n, kmax, NEIGHBOUR_DIM, device=dev, dtype=dtype)
-        if k > 0:
-            self.drone_rows[:bn, 0:3] = p_flat
-            self.drone_rows[:bn, 3:6] = v_scaled.reshape(bn, 3)
-            self.observer_rows[:bn, 0:3] = p_flat
-        neighbour_mask = _mask(geo.near_seen, k, kmax, b, n, dev)
-        if k > 0:
-            self._pick(self.drone_rows, self.observer_rows, geo.near_idx, geo.near_seen, neighbour_mask[:, :, :k],
-                       self.drone_offset, self.observer_k, neighbours[:, :, :k])
+            neighbour_mask = torch.zeros(b, n, kmax, device=dev, dtype=torch.bool)
 
-        if m == mmax:
-            obstacles = torch.empty(b, n, mmax, OBSTACLE_DIM, device=dev, dtype=dtype)
+        ranker = self.measurer.obstacle
+        if ranker is not None:
+            bm = b * self.m
+            table = self.obstacle_rows
+            if self._obstacles_stale:
+                ob = table[:bm]
+                torch.mul(obstacle_position.reshape(bm, 3), inv_p, out=ob[:, 0:3])
+                torch.mul(obstacle_velocity.reshape(bm, 3), inv_v, out=ob[:, 3:6])
+                torch.mul(obstacle_radius.reshape(bm), inv_p, out=ob[:, 6])
+                self._obstacles_stale = False
+            observers = table[bm:]
+            torch.mm(rows, self.scale_observer_o, out=observers)
+            target, obstacle_mask = ranker.decode(geo.obstacle_key)
+            obstacles = torch.index_select(table, 0, target).view(b, n, mmax, OBSTACLE_DIM)
+            obstacles.view(bn, -1).addmm_(observers, self.minus_o)
         else:
             obstacles = torch.zeros(b, n, mmax, OBSTACLE_DIM, device=dev, dtype=dtype)
-        if m > 0:
-            bm = b * self.m
-            torch.mul(obstacle_position.reshape(bm, 3), inv_p, out=self.obstacle_rows[:bm, 0:3])
-            torch.mul(obstacle_velocity.reshape(bm, 3), inv_v, out=self.obstacle_rows[:bm, 3:6])
-            torch.mul(obstacle_radius.reshape(bm), inv_p, out=self.obstacle_rows[:bm, 6])
-            self.observer_rows_o[:bn, 0:3] = p_flat
-        obstacle_mask = _mask(geo.obstacle_seen, m, mmax, b, n, dev)
-        if m > 0:
-            self._pick(self.obstacle_rows, self.observer_rows_o, geo.obstacle_idx, geo.obstacle_seen, obstacle_mask[:, :, :m],
-                       self.obstacle_offset, self.observer_m, obstacles[:, :, :m])
+            obstacle_mask = torch.zeros(b, n, mmax, device=dev, dtype=torch.bool)
 
         return Observation(feats, neighbours, neighbour_mask, obstacles, obstacle_mask)
-
-
-def _mask(seen: torch.Tensor | None, k: int, kmax: int, b: int, n: int, device: torch.device) -> torch.Tensor:
-    """(B, N, kmax) bool from ``seen`` (k, N, B), False-padded."""
-    if k == kmax and k > 0:
-        return seen.permute(2, 1, 0).contiguous()
-    out = torch.zeros(b, n, kmax, device=device, dtype=torch.bool)
-    if k > 0:
-        out[:, :, :k] = seen.permute(2, 1, 0)
-    return out

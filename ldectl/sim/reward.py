@@ -60,9 +60,11 @@ def reward_terms(
     outside: torch.Tensor,
     at_slot: torch.Tensor,
 ) -> dict[str, torch.Tensor]:
-    """Weighted terms keyed by the names of ``REWARD_TERMS``, each (N, B) (environment last, like ``geo``).
+    """Weighted terms keyed by the names of ``REWARD_TERMS``, each (N, B) (environment last, like ``geo``;
+    ``global`` may be a (B,) row broadcast over drones).
 
-    ``inv_length`` (B,): 1/L; ``outside`` (N, B): p_i ∉ Ω; ``at_slot`` (N, B): within ε of the slot.
+    ``inv_length`` (B,): 1/L; ``outside`` (N, B) float 0/1: p_i ∉ Ω; ``at_slot`` (N, B) float 0/1: within ε
+    of the slot.
     """
     n, b = geo.slot_dist.shape
     dtype, dev = geo.slot_dist.dtype, geo.slot_dist.device
@@ -70,11 +72,13 @@ def reward_terms(
     zeros = lambda: torch.zeros(n, b, device=dev, dtype=dtype)  # noqa: E731
     terms: dict[str, torch.Tensor] = {}
     if "global" in on:
-        spread = geo.slot_dist.mean(0).mul_(inv_length).mul_(-cfg.global_scale)
-        terms["global"] = spread.expand(n, b).contiguous()
+        terms["global"] = geo.slot_dist.mean(0).mul_(inv_length).mul_(-cfg.global_scale).expand(n, b)
     if "collision" in on:
         near = geo.nearest
-        terms["collision"] = zeros() if near is None else (near < cfg.safe_distance).to(dtype).mul_(-cfg.collision)
+        if near is None:
+            terms["collision"] = zeros()
+        else:
+            terms["collision"] = torch.lt(near, cfg.safe_distance, out=torch.empty_like(near)).mul_(-cfg.collision)
     if "obstacle" in on:
         if geo.obstacle_surface is None:
             terms["obstacle"] = zeros()
@@ -84,7 +88,7 @@ def reward_terms(
             kernel = geo.obstacle_surface.clamp(0.0, cfg.sense_radius).square_().mul_(-cfg.inv_two_sigma_sq).exp_()
             terms["obstacle"] = kernel.mul_(geo.obstacle_sensed).sum(0).mul_(-cfg.obstacle)
     if "boundary" in on:
-        terms["boundary"] = outside.to(dtype).mul_(-cfg.boundary)
+        terms["boundary"] = outside * -cfg.boundary
     if "arrival" in on:
-        terms["arrival"] = at_slot.to(dtype).mul_(cfg.arrival)
+        terms["arrival"] = at_slot * cfg.arrival
     return {name: terms[name] if name in terms else zeros() for name in REWARD_TERMS}

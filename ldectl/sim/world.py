@@ -29,7 +29,7 @@ from ldectl.sim.energy import PowerModel
 from ldectl.sim.hashing import check_seeds
 from ldectl.sim.metrics import EpisodeRecorder
 from ldectl.sim.motion import ObstacleField, ObstacleLayout
-from ldectl.sim.observe import Geometry, ObservationBuilder, SensingConfig, measure, planes
+from ldectl.sim.observe import Geometry, Measurer, ObservationBuilder, SensingConfig, planes
 from ldectl.sim.random_scenarios import MAX_TRIES, random_obstacles
 from ldectl.sim.reward import RewardConfig, reward_terms
 from ldectl.sim.spawn import assign_slots, spawn_positions
@@ -116,6 +116,7 @@ class World:
         self._low, self._high = low, high
         self._inv_extent = 2.0 / (high - low)
         self._goal = torch.tensor(scenario.goal, **f)
+        self._obstacles_move = bool(kinds - {"static"})
         self._obstacles = ObstacleField(
             b, m, low, high, self._dt,
             has_walk="random_walk" in kinds, has_drift="linear" in kinds, has_periodic=bool(kinds & {"harmonic", "circular"}),
@@ -130,26 +131,28 @@ class World:
             position_scale=obs_spec.position_scale,
             velocity_scale=obs_spec.velocity_scale,
         )
-        self._near_k = min(obs_spec.max_neighbours, n - 1)
-        self._obstacle_k = min(obs_spec.max_obstacles, m)
-        self._self_inf = torch.diag(torch.full((n,), float("inf"), **f))[:, :, None]
         self._low_planes, self._high_planes = low.reshape(3, 1, 1), high.reshape(3, 1, 1)
         if isinstance(scenario, RandomScenarioSpec):
             self._radius_offset = scenario.generator.radius
         else:
             self._radius_offset = max((ob.radius for ob in scenario.obstacles), default=0.0)
-        self._builder = ObservationBuilder(b, n, m, self._sensing, device=self._device, dtype=dtype)
+        self._measurer = Measurer(b, n, m, self._sensing, self._radius_offset, device=self._device, dtype=dtype)
+        self._builder = ObservationBuilder(self._measurer, device=self._device, dtype=dtype)
         self._reward_cfg = RewardConfig.from_spec(scenario.reward, drone)
         self._length_scale = scenario.reward.length_scale
         self._arrival_radius = scenario.reward.arrival_radius
 
         # state
-        self._pos = torch.zeros(b, n, 3, **f)
-        self._vel = torch.zeros(b, n, 3, **f)
+        self._state = torch.zeros(b, n, 6, **f)  # [position, velocity] rows: the observation's tables read them
+        self._pos, self._vel = self._state[..., :3], self._state[..., 3:]
         self._slots = torch.zeros(b, n, 3, **f)
         self._slot_planes = torch.zeros(3, n, b, **f)
         self._obstacle_radius_t = torch.zeros(m, b, **f)
         self._obstacle_pad_t = torch.zeros(m, b, **f)
+        self._obstacle_planes = torch.zeros(3, m, b, **f)
+        self._outside_low = torch.empty(3, n, b, **f)
+        self._outside_high = torch.empty(3, n, b, **f)
+        self._at_slot = torch.empty(n, b, **f)
         self._step = torch.zeros(b, dtype=torch.int64, device=self._device)
         self._time = torch.zeros(b, **f)
         self._hold = torch.zeros(b, dtype=torch.int64, device=self._device)
@@ -215,9 +218,11 @@ class World:
         ob = self._obstacles
         self._obstacle_radius_t.copy_(ob.radius.T)
         self._obstacle_pad_t.copy_(ob.pad.T)
+        self._obstacle_planes.copy_(planes(ob.position))
+        self._builder.obstacles_changed()
         rel = ob.position[ids][:, None, :, :] - self._pos[ids][:, :, None, :]  # (k, N, M, 3)
         surface = torch.linalg.vector_norm(rel, dim=-1) - ob.radius[ids][:, None] + ob.pad[ids][:, None]
-        self._metrics.reset(ids, (surface <= self._sensing.sense_radius).permute(2, 1, 0))
+        self._metrics.reset(ids, (surface <= self._sensing.sense_radius).permute(2, 1, 0), self._obstacle_radius_t)
         self._ready[ids_cpu] = True
         self._all_ready = bool(self._ready.all())
 
@@ -244,18 +249,24 @@ class World:
         self._pos.add_(self._vel, alpha=self._dt)
         self._step += 1
         self._time.copy_(self._step).mul_(self._dt)
-        self._obstacles.advance(self._step, self._time)
+        if self._obstacles_move:
+            self._obstacles.advance(self._step, self._time)
+            self._obstacle_planes.copy_(self._obstacles.position.permute(2, 1, 0))
+            self._builder.obstacles_changed()
 
         geo = self._measure()
         obs = self._observe(geo)
         q = geo.position
-        outside = ((q < self._low_planes) | (q > self._high_planes)).any(0)  # (N, B)
-        at_slot = geo.slot_dist < self._arrival_radius
+        # flags as 0/1 floats (see ldectl.sim.observe)
+        below = torch.lt(q, self._low_planes, out=self._outside_low)
+        above = torch.gt(q, self._high_planes, out=self._outside_high)
+        outside = torch.maximum(below, above, out=below).amax(0)  # (N, B)
+        at_slot = torch.lt(geo.slot_dist, self._arrival_radius, out=self._at_slot)
         terms_t = torch.stack(list(reward_terms(self._reward_cfg, geo, self._inv_length, outside, at_slot).values()))
         reward_t = terms_t.sum(0)  # (N, B)
         team = reward_t.mean(0)
 
-        self._hold.add_(1).mul_(at_slot.all(0))
+        self._hold.add_(1).mul_(at_slot.amin(0).to(torch.int64))
         time_up = self._step >= self._max_steps
         live = ~self._finished
         if self._end_when_held:
@@ -265,25 +276,25 @@ class World:
         else:
             ended = time_up & live
             truncated = ended.clone()
+        dtype = self._dtype
         self._metrics.update(
-            live=live, step=self._step, time=self._time, velocity=planes(self._vel), geo=geo,
-            obstacle_radius_t=self._obstacle_radius_t, at_slot=at_slot, outside=outside, team_reward=team,
+            live=live, live_f=live.to(dtype), step_f=self._step.to(dtype), time=self._time,
+            velocity=planes(self._vel), geo=geo, at_slot=at_slot, outside=outside, team_reward=team,
         )
         self._finished |= ended
         terms = dict(zip(REWARD_TERMS, terms_t.permute(0, 2, 1).contiguous().unbind(0), strict=True))  # each (B, N)
         return StepResult(obs=obs, reward=reward_t.T.contiguous(), team_reward=team, done=ended, truncated=truncated, terms=terms)
 
     def _measure(self) -> Geometry:
-        ob = self._obstacles
-        return measure(
-            self._pos, self._slot_planes, ob.position, self._obstacle_radius_t, self._obstacle_pad_t, self._self_inf,
-            self._near_k, self._obstacle_k, self._sensing.sense_radius, self._radius_offset,
+        return self._measurer(
+            self._pos, self._slot_planes, self._obstacle_planes if self._m > 0 else None,
+            self._obstacle_radius_t, self._obstacle_pad_t,
         )
 
     def _observe(self, geo: Geometry) -> Observation:
         ob = self._obstacles
         return self._builder(
-            geo, self._pos, self._vel, self._slots, self._goal, self._low, self._inv_extent, ob.position, ob.velocity, ob.radius
+            geo, self._state, self._slots, self._goal, self._low, self._inv_extent, ob.position, ob.velocity, ob.radius
         )
 
     def observe(self) -> Observation:
@@ -337,12 +348,12 @@ class World:
     @property
     def positions(self) -> torch.Tensor:
         """(B, N, 3) drone positions, metres (a copy, like every state accessor)."""
-        return self._pos.clone()
+        return self._pos.clone(memory_format=torch.contiguous_format)
 
     @property
     def velocities(self) -> torch.Tensor:
         """(B, N, 3) drone velocities, m/s."""
-        return self._vel.clone()
+        return self._vel.clone(memory_format=torch.contiguous_format)
 
     @property
     def slot_targets(self) -> torch.Tensor:

@@ -7,7 +7,7 @@ hyperparameters with the paper's table-2 values as defaults.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -29,6 +29,10 @@ class _OffPolicySpec(SpecModel):
     critic_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Critic MLP widths (ours).")
     embed_dim: int = Field(default=64, ge=1, description="Embedding size d_z (ours).")
     max_grad_norm: float | None = Field(default=10.0, gt=0.0, description="Gradient norm clip; null disables it (ours).")
+    shared_encoder: bool = Field(
+        default=True,
+        description="One encoder feeds actor and critics, trained by the critic loss (ours; false: separate encoders).",
+    )
 
 
 class LdeMaddpgSpec(_OffPolicySpec):
@@ -56,7 +60,7 @@ class MaddpgSpec(_OffPolicySpec):
     kind: Literal["maddpg"] = "maddpg"
 
 
-AlgorithmSpec = Annotated[Union[LdeMaddpgSpec, GatMaddpgSpec, MaddpgSpec], Field(discriminator="kind")]
+AlgorithmSpec = Annotated[LdeMaddpgSpec | GatMaddpgSpec | MaddpgSpec, Field(discriminator="kind")]
 
 
 class BudgetSpec(SpecModel):
@@ -82,24 +86,32 @@ class TrainingSpec(SpecModel):
     num_envs: int = Field(default=64, ge=1, description="Parallel environments B in the batched world (ours).")
     warmup_steps: int = Field(default=2_000, ge=0, description="Frames of uniform random actions before learning starts (ours).")
     updates_per_step: float = Field(
-        default=0.25,
+        default=0.5,
         gt=0.0,
         description="Gradient updates per batched environment step, i.e. update-to-data ratio × B; fractions accumulate (ours).",
     )
-    noise_start: float = Field(default=0.3, ge=0.0, description="Gaussian exploration noise std at the start, as a fraction of v_max (ours).")
+    noise_start: float = Field(
+        default=0.3, ge=0.0, description="Gaussian exploration noise std at the start, as a fraction of v_max (ours)."
+    )
     noise_end: float = Field(default=0.05, ge=0.0, description="Noise std after decay, fraction of v_max (ours).")
-    noise_decay_steps: int = Field(default=100_000, ge=1, description="Frames over which the noise decays linearly (ours).")
-    eval_every: int = Field(default=20_000, ge=1, description="Frames between held-out evaluations (ours).")
+    noise_decay_steps: int = Field(default=80_000, ge=1, description="Frames over which the noise decays linearly (ours).")
+    eval_every: int = Field(default=15_000, ge=1, description="Frames between held-out evaluations (ours).")
     eval_episodes: int = Field(default=32, ge=1, description="Episodes per held-out evaluation, run as one batch (ours).")
     eval_seed: int = Field(
         default=1_000_000,
         ge=0,
-        description="Held-out evaluation i uses episode seed eval_seed + i; below train_seed_offset, so never a training seed (ours).",
+        description=(
+            "Held-out evaluation i uses episode seed eval_seed + i; below train_seed_offset, so never a training seed (ours)."
+        ),
     )
-    checkpoint_every: int = Field(default=50_000, ge=1, description="Frames between `last` checkpoints (ours).")
-    log_every: int = Field(default=5_000, ge=1, description="Frames between `update` records (mean losses) in metrics.jsonl (ours).")
+    checkpoint_every: int = Field(default=40_000, ge=1, description="Frames between `last` checkpoints (ours).")
+    log_every: int = Field(
+        default=5_000, ge=1, description="Frames between `update` records (mean losses) in metrics.jsonl (ours)."
+    )
     keep_checkpoints: int = Field(
-        default=2, ge=1, description="Newest checkpoint files kept besides `best`; older ones are pruned once a new one verifies (ours)."
+        default=2,
+        ge=1,
+        description="Newest checkpoint files kept besides `best`; older ones are pruned once a new one verifies (ours).",
     )
     train_seed_offset: int = Field(
         default=2**40,
@@ -124,7 +136,12 @@ class ExperimentSpec(VersionedSpec):
     scenario: str | ScenarioSpec = Field(default="s7", description="Shipped scenario name, a path to a YAML file, or an inline scenario.")
     formation: str | FormationSpec = Field(default="diamond-9", description="Shipped formation name, a path, or an inline formation.")
     algorithm: AlgorithmSpec = Field(default_factory=LdeMaddpgSpec, description="Algorithm and its hyperparameters.")
-    budget: BudgetSpec = Field(default_factory=lambda: BudgetSpec(steps=300_000), description="Training budget.")
+    budget: BudgetSpec = Field(
+        default_factory=lambda: BudgetSpec(steps=120_000),
+        description=(
+            "Training budget; the default fits about 10 minutes on 2 CPU cores (ours; paper: 200 episodes, see --preset paper)."
+        ),
+    )
     training: TrainingSpec = Field(default_factory=TrainingSpec, description="Trainer loop settings.")
     seed: int = Field(default=0, ge=0, description="Seed of everything random in training.")
     device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Where tensors live; auto picks CUDA when present.")

@@ -1,0 +1,92 @@
+"""`ldectl compare`: several runs and controllers on one seeded episode set."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, state
+
+RegistryOption = Annotated[
+    Path | None,
+    typer.Option("--registry", help="Registry folder (default: $LDECTL_REGISTRY, else ./registry).", show_default=False),
+]
+
+
+def compare_command(
+    ctx: typer.Context,
+    entries: Annotated[
+        list[str],
+        typer.Argument(metavar="ENTRY", help="Run ids, run labels or controller names (straight, apf).", show_default=False),
+    ],
+    scenario: Annotated[
+        str | None,
+        typer.Option(
+            "--scenario",
+            help="Scenario name or YAML path, or `all-paper` for s1-s8 (default: the runs' common scenario, else s7).",
+            show_default=False,
+        ),
+    ] = None,
+    random: Annotated[
+        int | None, typer.Option("--random", min=1, help="N random scenarios instead of --scenario.", show_default=False)
+    ] = None,
+    formation: Annotated[
+        str | None,
+        typer.Option("--formation", help="Formation name or YAML path (default: the runs' common formation, else diamond-9).",
+                     show_default=False),
+    ] = None,
+    episodes: Annotated[
+        int | None, typer.Option("--episodes", min=1, help="Episodes per entry (default 100).", show_default=False)
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the first episode (episode i uses seed + i).")] = 0,
+    baseline: Annotated[
+        str | None, typer.Option("--baseline", help="Entry to pair every other entry against.", show_default=False)
+    ] = None,
+    metric: Annotated[
+        list[str] | None,
+        typer.Option("--metric", help="Metric for the table and --plot (repeatable; default: all in the table, "
+                     "collision_rate and completion_rate in plots).", show_default=False),
+    ] = None,
+    per_seed: Annotated[bool, typer.Option("--per-seed", help="Also show each run of a seed group.")] = False,
+    plot: Annotated[Path | None, typer.Option("--plot", help="Write grouped CI bars to this PNG.", show_default=False)] = None,
+    checkpoint: Annotated[str, typer.Option("--checkpoint", help="Which checkpoint of each run to fly: best or last.")] = "best",
+    device: Annotated[str, typer.Option("--device", help="Where the worlds run: auto, cpu or cuda.")] = "auto",
+    registry: RegistryOption = None,
+    json_output: JsonOption = False,
+    quiet: QuietOption = False,
+) -> None:
+    """Evaluate every entry on the same episodes and tabulate SPEC §9 metrics with 95% CIs."""
+    from ldectl.evaluation.compare import CompareRequest, RunnerBackend, run_compare, validate_metrics
+    from ldectl.store.registry import Registry
+
+    app_state = state(ctx)
+    progress = app_state.err.log if app_state.progress_enabled(json_output, quiet) else None
+    with errors_to_exit(ctx):
+        metric = validate_metrics(metric)
+        if plot is not None:  # fail before the evaluations, not after
+            from ldectl.report import require_matplotlib
+
+            require_matplotlib()
+        request = CompareRequest(entries, scenario=scenario, random=random, formation=formation, episodes=episodes,
+                                 seed=seed, baseline=baseline)
+        runs = Registry(registry)
+        backend = RunnerBackend(runs, device=device, checkpoint=checkpoint)
+        payload = run_compare(request, registry=runs, backend=backend, progress=progress)
+        if plot is not None:
+            from ldectl.report.bars import plot_compare_bars
+
+            plot_compare_bars(payload, plot, metric or None, per_seed=per_seed)
+    if json_output:
+        emit_json(payload)
+        return
+    from ldectl.report.tables import render_compare
+
+    render_compare(app_state.out, payload, metric or None, per_seed=per_seed)
+    if plot is not None:
+        app_state.out.print(f"wrote {plot}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("compare")(compare_command)

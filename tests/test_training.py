@@ -1,0 +1,218 @@
+"""The trainer: exploration, learning on a tiny task, checkpoints, exact resume, shared registries.
+
+Every run here uses a tiny inline task (two drones, no obstacles, 3 s
+episodes, small networks) so the whole file takes seconds, not minutes.
+Results are bit-for-bit reproducible on one machine (fixed seeds, one thread).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from ldectl.evaluation.runner import evaluate
+from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
+from ldectl.specs.scenario import DroneSpec
+from ldectl.store.checkpoint import load_checkpoint
+from ldectl.store.registry import Registry
+from ldectl.training.exploration import NoiseSchedule, uniform_actions
+from ldectl.training.presets import TrainOverrides, resolve_experiment
+from ldectl.training.trainer import Trainer, load_policy, train
+
+TINY_SCENARIO = {
+    "name": "tiny",
+    "goal": [12.0, 8.0, 3.0],
+    "airspace": {"low": [-30.0, -30.0, 0.0], "high": [60.0, 60.0, 20.0]},
+    "episode": {"t_max": 3.0},
+    # 2 m/s for 3 s barely reaches the slot ~7 m away: the best policy flies straight at it at full speed,
+    # so learning shows as a steady drop of the final distance, with no stopping to learn
+    "drone": {"action_dims": 2, "v_max": 2.0},
+    # the two drones start and end 24 m apart, beyond each other's 10 m sensing radius: with neighbours
+    # in view the learners of this commit oscillate on this task (see the training notes)
+    "spawn": {"spacing": 24.0},
+}
+TINY_FORMATION = {"kind": "line", "count": 2, "spacing": 24.0}
+# lr_actor 1e-3 (paper: 1e-4) so that ~170 updates move the policy well clear of its start
+TINY_ALGO = {"kind": "lde-maddpg", "batch_size": 64, "buffer_size": 4000, "actor_hidden": [64, 64], "lr_actor": 1e-3,
+             "critic_hidden": [64, 64], "embed_dim": 32, "gat_layers": 1, "gat_heads": 2}
+TINY_TRAINING = {"num_envs": 16, "warmup_steps": 256, "updates_per_step": 2.0, "noise_start": 0.3, "noise_end": 0.1,
+                 "noise_decay_steps": 1500, "eval_every": 10**9, "eval_episodes": 8, "checkpoint_every": 10**9, "log_every": 400}
+
+
+def tiny_spec(steps: int = 2000, **training: object) -> ExperimentSpec:
+    return ExperimentSpec.model_validate({
+        "scenario": TINY_SCENARIO,
+        "formation": TINY_FORMATION,
+        "algorithm": TINY_ALGO,
+        "budget": {"steps": steps},
+        "training": {**TINY_TRAINING, **training},
+        "seed": 3,
+        "device": "cpu",
+    })
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small tensors: one thread is faster and keeps results machine-independent
+    yield
+    torch.set_num_threads(threads)
+
+
+# -- exploration ---------------------------------------------------------------
+
+
+def test_noise_decays_linearly_then_holds():
+    schedule = NoiseSchedule(start=0.3, end=0.05, decay_frames=1000)
+    assert schedule.std(0) == pytest.approx(0.3)
+    assert schedule.std(500) == pytest.approx(0.175)
+    assert schedule.std(1000) == pytest.approx(0.05)
+    assert schedule.std(10**6) == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize("space", ["ball", "box"])
+def test_uniform_actions_fill_the_action_space(space):
+    drone = DroneSpec(action_space=space, action_dims=3)
+    actions = uniform_actions((256, 5), drone, torch.Generator().manual_seed(0), "cpu")
+    assert actions.shape == (256, 5, 3)
+    if space == "ball":
+        speed = actions.norm(dim=-1)
+        assert float(speed.max()) <= drone.v_max + 1e-5
+        assert float(speed.mean()) > 0.6 * drone.v_max  # uniform in a ball: mean radius 3/4 v_max
+    else:
+        assert float(actions.min()) >= drone.v_min and float(actions.max()) <= drone.v_max
+
+
+# -- specs ---------------------------------------------------------------------
+
+
+def test_flags_override_the_config_and_preset_paper_is_table_2(tmp_path):
+    config = tmp_path / "exp.yaml"
+    config.write_text("scenario: s1\nseed: 4\nbudget: {steps: 1000}\n")
+    spec = resolve_experiment(config, TrainOverrides(seed=9, algo="maddpg", preset="paper"))
+    assert (spec.scenario, spec.seed, spec.algorithm.kind) == ("s1", 9, "maddpg")
+    a = spec.algorithm
+    assert (a.batch_size, a.gamma, a.tau, a.lr_actor, a.lr_critic, a.buffer_size) == (512, 0.95, 0.01, 1e-4, 1e-3, 1_000_000)
+    assert spec.budget == BudgetSpec(episodes=200)
+    assert resolve_experiment(config, TrainOverrides(preset="paper", steps=500)).budget == BudgetSpec(steps=500)
+
+
+def test_eval_seeds_never_reach_training_seeds():
+    with pytest.raises(ValueError, match="train_seed_offset"):
+        ExperimentSpec.model_validate({"training": {"eval_seed": 2**40 - 4, "eval_episodes": 8}})
+    trainer = Trainer(tiny_spec())
+    trainer.begin()
+    seeds = trainer.world.seeds
+    t = trainer.spec.training
+    assert int(seeds.min()) == t.train_seed_offset + 3 * 2**32
+    assert int(seeds.min()) >= t.eval_seed + t.eval_episodes
+
+
+# -- learning ------------------------------------------------------------------
+
+
+def test_a_short_run_beats_the_untrained_policy_on_the_same_seeds():
+    spec = tiny_spec(steps=1600)
+    trainer = Trainer(spec)
+    trainer.begin()
+
+    def score(policy):
+        result = evaluate(policy, trainer.scenario, trainer.formation, 16, 5000)
+        return result.metrics["formation_error_m"]["mean"], result.metrics["episode_reward"]["mean"]
+
+    error_before, reward_before = score(trainer.algo.policy)
+    assert trainer.train() == "finished"
+    error_after, reward_after = score(trainer.algo.policy)
+    assert error_after < 0.6 * error_before, (error_before, error_after)
+    assert reward_after > reward_before
+    kinds = {r["kind"] for r in trainer.records}
+    assert {"train", "update", "eval"} <= kinds  # the closing eval runs even with eval_every out of reach
+
+
+# -- checkpoints and resume ----------------------------------------------------
+
+
+def test_checkpoint_round_trip_restores_the_whole_trainer(tmp_path):
+    registry = Registry(tmp_path / "reg")
+    result = train(tiny_spec(steps=800, checkpoint_every=400), registry=registry)
+    run = registry.get(result.run_id)
+    checkpoint = load_checkpoint(run.resolve_checkpoint("last"))
+    assert checkpoint.attrs["format"] == "ldectl.checkpoint" and checkpoint.attrs["step"] == 800
+
+    fresh = Trainer(tiny_spec(steps=800), run=run)
+    fresh.load_state(checkpoint)
+    tensors, blobs = fresh.state_tensors()
+    for key, value in tensors.items():
+        assert torch.equal(value.cpu(), checkpoint.tensors[key]), key
+    saved = {k: v for k, v in checkpoint.json_blobs["trainer"].items() if k != "wall_s"}
+    assert {k: v for k, v in blobs["trainer"].items() if k != "wall_s"} == saved
+    assert len(fresh.replay) == 800
+
+    policy, spec, _ = load_policy(run.resolve_checkpoint("best"))
+    assert spec.formation.n_slots == 2
+    obs = fresh.world.observe()
+    assert policy(obs).shape == (16, 2, 2)
+
+
+def _without_clock(records):
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in records]
+
+
+def test_resume_after_an_interrupt_matches_an_uninterrupted_run(tmp_path):
+    # a small replay buffer, so the resumed run also has to restore a wrapped ring
+    spec = tiny_spec(steps=1600, eval_every=480, checkpoint_every=560).model_copy(
+        update={"algorithm": tiny_spec().algorithm.model_copy(update={"buffer_size": 700})}
+    )
+    registry = Registry(tmp_path / "reg")
+    whole = train(spec, registry=registry)
+
+    iterations = {"n": 0}
+
+    def stop_mid_episode():
+        iterations["n"] += 1
+        return iterations["n"] == 47  # frame 752: between checkpoints, episodes in flight
+
+    cut = train(spec, registry=registry, should_stop=stop_mid_episode)
+    assert (cut.status, cut.frames) == ("interrupted", 752)
+    assert registry.get(cut.run_id).manifest["status"] == "interrupted"
+    resumed = train(None, registry=registry, resume=cut.run_id)
+    assert (resumed.status, resumed.frames) == ("finished", 1600)
+
+    a = load_checkpoint(registry.get(whole.run_id).resolve_checkpoint("last"))
+    b = load_checkpoint(registry.get(resumed.run_id).resolve_checkpoint("last"))
+    assert a.tensors.keys() == b.tensors.keys()
+    for key in a.tensors:  # networks, targets, Adam moments, RNG states, world history: bit for bit
+        assert torch.equal(a.tensors[key], b.tensors[key]), key
+    assert _without_clock(registry.get(whole.run_id).read_metrics()) == _without_clock(registry.get(cut.run_id).read_metrics())
+    assert resumed.best_score == whole.best_score
+
+    # a --steps given on resume is the new total
+    longer = train(None, registry=registry, resume=cut.run_id, budget=BudgetSpec(steps=1920))
+    assert longer.frames == 1920
+
+
+def test_many_processes_can_train_into_one_registry(tmp_path):
+    config = tmp_path / "tiny.yaml"
+    spec = tiny_spec(steps=160, warmup_steps=64).model_dump(mode="json")
+    config.write_text(json.dumps(spec))  # JSON is YAML
+    root = tmp_path / "shared"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-c", "from ldectl.cli.main import run; run()",
+               "train", "--config", str(config), "--registry", str(root), "--json"]
+    procs = [subprocess.Popen([*command, "--seed", str(seed)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+             for seed in range(3)]
+    outputs = [p.communicate(timeout=240) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0], [err.decode()[-500:] for _, err in outputs]
+    ids = {json.loads(out)["run_id"] for out, _ in outputs}
+    registry = Registry(root)
+    listed = {m["run_id"]: m for m in registry.list_runs()}
+    assert ids == set(listed)
+    for run_id in ids:
+        assert listed[run_id]["status"] == "finished"
+        policy, _, _ = load_policy(registry.get(run_id).resolve_checkpoint("best"))
+        assert sum(p.numel() for p in policy.parameters()) > 0
