@@ -14,6 +14,7 @@ import json
 import re
 import types
 import typing
+from pathlib import Path
 from typing import Any, Union
 
 from pydantic import BaseModel
@@ -102,7 +103,19 @@ def defaults_table() -> str:
 
 
 def main() -> None:
-    print(defaults_table(), end="")
+    """Print the table; with ``--write``, replace it in README.md between its markers."""
+    import re
+    import sys
+
+    table = defaults_table()
+    if "--write" not in sys.argv[1:]:
+        print(table, end="")
+        return
+    readme = Path(__file__).resolve().parents[1] / "README.md"
+    text = readme.read_text(encoding="utf-8")
+    start, end = "<!-- defaults-table:start -->\n", "<!-- defaults-table:end -->"
+    text = re.sub(re.escape(start) + ".*?" + re.escape(end), lambda _: start + table + end, text, flags=re.S)
+    readme.write_text(text, encoding="utf-8")
 
 
 if __name__ == "__main__":

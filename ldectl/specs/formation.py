@@ -10,7 +10,7 @@ placed in the horizontal plane (``u, v`` → ``x, y``) or a vertical one
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, TypeAdapter, model_validator
@@ -229,18 +229,16 @@ class PointsFormation(_FormationBase):
 
 
 FormationSpec = Annotated[
-    Union[
-        TriangleFormation,
-        SquareFormation,
-        CrossFormation,
-        DiamondFormation,
-        RectangleFormation,
-        GridFormation,
-        LineFormation,
-        WedgeFormation,
-        CircleFormation,
-        PointsFormation,
-    ],
+    TriangleFormation
+    | SquareFormation
+    | CrossFormation
+    | DiamondFormation
+    | RectangleFormation
+    | GridFormation
+    | LineFormation
+    | WedgeFormation
+    | CircleFormation
+    | PointsFormation,
     Field(discriminator="kind"),
 ]
 FORMATION_KINDS = ("triangle", "square", "cross", "diamond", "rectangle", "grid", "line", "wedge", "circle", "points")

@@ -8,7 +8,7 @@ plane and redraws its heading each step with a given probability.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 
@@ -81,7 +81,7 @@ class RandomWalkMotion(SpecModel):
 
 
 MotionSpec = Annotated[
-    Union[StaticMotion, LinearMotion, HarmonicMotion, CircularMotion, RandomWalkMotion],
+    StaticMotion | LinearMotion | HarmonicMotion | CircularMotion | RandomWalkMotion,
     Field(discriminator="kind"),
 ]
 MOTION_KINDS = ("static", "linear", "harmonic", "circular", "random_walk")

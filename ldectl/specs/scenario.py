@@ -8,7 +8,7 @@ in the corridor between spawn and goal from a seed (SPEC §5).
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import Field, TypeAdapter, model_validator
@@ -35,7 +35,7 @@ class AirspaceSpec(SpecModel):
 
     @model_validator(mode="after")
     def _ordered(self) -> AirspaceSpec:
-        if any(h <= lo for lo, h in zip(self.low, self.high)):
+        if any(h <= lo for lo, h in zip(self.low, self.high, strict=False)):
             raise FieldError("high", f"high {list(self.high)} must exceed low {list(self.low)} on every axis")
         return self
 
@@ -119,7 +119,11 @@ class RewardSpec(SpecModel):
     obstacle_penalty: float = Field(default=2.0, ge=0.0, description="C_o: scale of the Gaussian obstacle penalty (ours).")
     boundary_penalty: float = Field(default=2.0, ge=0.0, description="C_b: penalty while outside Ω (ours).")
     arrival_reward: float = Field(default=1.0, ge=0.0, description="R_t: reward while within ε of the slot (ours).")
-    obstacle_sigma: float = Field(default=2.0, gt=0.0, description="σ of the obstacle penalty over surface distance, metres (ours; the paper's 0.8 m trigger distance is allowed).")
+    obstacle_sigma: float = Field(
+        default=2.0,
+        gt=0.0,
+        description="σ of the obstacle penalty over surface distance, metres (ours; the paper's 0.8 m trigger distance is allowed).",
+    )
     arrival_radius: float = Field(default=0.3, gt=0.0, description="ε: a drone within this distance of its slot has arrived, metres (paper).")
     length_scale: float | None = Field(
         default=None, gt=0.0, description="L of the global term, metres; default: the initial mean distance to the slots (ours)."
@@ -303,7 +307,7 @@ def _scenario_kind(v: object) -> str:
 from pydantic import Discriminator, Tag  # noqa: E402
 
 ScenarioSpec = Annotated[
-    Union[Annotated[FixedScenarioSpec, Tag("fixed")], Annotated[RandomScenarioSpec, Tag("random")]],
+    Annotated[FixedScenarioSpec, Tag("fixed")] | Annotated[RandomScenarioSpec, Tag("random")],
     Discriminator(_scenario_kind),
 ]
 scenario_adapter: TypeAdapter[ScenarioSpec] = TypeAdapter(ScenarioSpec)
