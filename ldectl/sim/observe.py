@@ -155,9 +155,11 @@ class _Ranker:
         self.pad = torch.full((n, b), self.limit, dtype=torch.int32, device=dev)
         pairs = sorting_network(c, self.k)
         self.pairs = pairs if len(pairs) <= _MAX_NETWORK else None
-        # decoding constants, (B, N, 1): row = miss + ((j + hit − miss) & seen)
-        self.miss = miss_row.to(torch.int32).reshape(b, n, 1)
-        self.shift = (hit_base.to(torch.int32).reshape(b, 1, 1) - self.miss).contiguous()
+        # decoding constants, (B, N, K_max) (full size: broadcasting over a short last dimension is slow):
+        # row = miss + ((j + hit − miss) & seen)
+        miss = miss_row.to(torch.int32).reshape(b, n, 1)
+        self.miss = miss.expand(b, n, kmax).contiguous()
+        self.shift = (hit_base.to(torch.int32).reshape(b, 1, 1) - miss).expand(b, n, kmax).contiguous()
 
     def keys(self, values: torch.Tensor, margin: torch.Tensor) -> torch.Tensor:
         """Keys (C, N, B) of ``values`` (non-negative); out of range where ``margin`` < 0."""
@@ -308,6 +310,10 @@ class ObservationBuilder:
             for c in range(3):
                 self.minus_o[c, r * OBSTACLE_DIM + c] = -1.0
         self.drone_rows = torch.zeros(2 * b * n, NEIGHBOUR_DIM, **f)
+        self.self_planes = torch.empty(12, b, n, **f)
+        self.position_planes = torch.empty(3, b, n, **f)
+        self.self_scale: torch.Tensor | None = None
+        self.self_scale_key: torch.Tensor | None = None
         self.obstacle_rows = torch.zeros(b * m + b * n, OBSTACLE_DIM, **f)
         self._obstacles_stale = True
 
@@ -319,7 +325,7 @@ class ObservationBuilder:
         self,
         geo: Geometry,
         state: torch.Tensor,
-        slots: torch.Tensor,
+        slot_planes: torch.Tensor,
         goal: torch.Tensor,
         low: torch.Tensor,
         inv_extent: torch.Tensor,
@@ -327,7 +333,7 @@ class ObservationBuilder:
         obstacle_velocity: torch.Tensor,
         obstacle_radius: torch.Tensor,
     ) -> Observation:
-        """The observation of ``state`` (B, N, 6) [position, velocity], slots (B, N, 3).
+        """The observation of ``state`` (B, N, 6) [position, velocity]; ``slot_planes`` (3, B, N).
 
         ``inv_extent`` (3,): 2 / (high − low), so (p − low)·inv_extent − 1 lies in [−1, 1] inside Ω.
         Obstacles: centres and velocities (B, M, 3), radii (B, M).
@@ -337,11 +343,23 @@ class ObservationBuilder:
         dev, dtype = state.device, state.dtype
         kmax, mmax = self.cfg.max_neighbours, self.cfg.max_obstacles
         inv_p, inv_v = self.inv_p, self.inv_v
-        position, velocity = state[..., :3], state[..., 3:]
         rows = state.view(bn, 6)
 
-        feats = torch.cat([velocity * inv_v, (slots - position).mul_(inv_p), (goal - position).mul_(inv_p),
-                           (position - low).mul_(inv_extent).sub_(1.0)], dim=-1)
+        # self features: the unscaled parts as planes (12, B, N), then one product with the diagonal of
+        # scales writes them as rows (B·N, 12) (transposing for free); the −1 of the scaled position last
+        d = self.self_planes
+        p = self.position_planes
+        p.copy_(state[..., :3].permute(2, 0, 1))
+        d[0:3].copy_(state[..., 3:].permute(2, 0, 1))
+        torch.sub(slot_planes, p, out=d[3:6])
+        torch.sub(goal.reshape(3, 1, 1), p, out=d[6:9])
+        torch.sub(p, low.reshape(3, 1, 1), out=d[9:12])
+        if self.self_scale is None or self.self_scale_key is not inv_extent:
+            w = torch.cat([torch.full((3,), inv_v, device=dev, dtype=dtype), torch.full((6,), inv_p, device=dev, dtype=dtype),
+                           inv_extent.to(device=dev, dtype=dtype)])
+            self.self_scale, self.self_scale_key = torch.diag(w), inv_extent
+        feats = torch.mm(d.view(12, bn).t(), self.self_scale).view(b, n, 12)
+        feats[..., 9:12].sub_(1.0)
 
         near = self.measurer.near
         if near is not None:

@@ -147,6 +147,7 @@ class World:
         self._pos, self._vel = self._state[..., :3], self._state[..., 3:]
         self._slots = torch.zeros(b, n, 3, **f)
         self._slot_planes = torch.zeros(3, n, b, **f)
+        self._slot_planes_bn = torch.zeros(3, b, n, **f)
         self._obstacle_radius_t = torch.zeros(m, b, **f)
         self._obstacle_pad_t = torch.zeros(m, b, **f)
         self._obstacle_planes = torch.zeros(3, m, b, **f)
@@ -214,6 +215,7 @@ class World:
         self._hold[ids] = 0
         self._finished[ids] = False
         self._slot_planes.copy_(planes(self._slots))
+        self._slot_planes_bn.copy_(self._slots.permute(2, 0, 1))
         self._obstacles.load(ids, layout, seeds)
         ob = self._obstacles
         self._obstacle_radius_t.copy_(ob.radius.T)
@@ -294,7 +296,8 @@ class World:
     def _observe(self, geo: Geometry) -> Observation:
         ob = self._obstacles
         return self._builder(
-            geo, self._state, self._slots, self._goal, self._low, self._inv_extent, ob.position, ob.velocity, ob.radius
+            geo, self._state, self._slot_planes_bn, self._goal, self._low, self._inv_extent, ob.position, ob.velocity,
+            ob.radius,
         )
 
     def observe(self) -> Observation:
