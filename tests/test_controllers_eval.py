@@ -79,6 +79,15 @@ def test_apf_collides_less_and_completes_on_the_same_episodes(s1_results) -> Non
     assert apf.metrics["completion_rate"]["mean"] >= 0.9
 
 
+def test_straight_never_answers_an_encounter_and_apf_does(s1_results) -> None:  # type: ignore[no-untyped-def]
+    # straight keeps its heading through every encounter; its stop on the slot is arrival, not a response
+    straight, apf = s1_results["straight"].records, s1_results["apf"].records
+    assert np.isnan(straight["response_time_s"]).all()
+    assert (straight["unanswered_encounters"] > 0).all()
+    answered = apf["response_time_s"][~np.isnan(apf["response_time_s"])]
+    assert len(answered) == EPISODES and (answered > 0).all() and (answered < 5.0).all()
+
+
 def test_result_json_has_every_metric_with_a_ci(s1_results) -> None:  # type: ignore[no-untyped-def]
     payload = s1_results["apf"].to_json()
     assert set(payload["metrics"]) == {AGGREGATE_NAMES[k] for k in METRIC_KEYS}

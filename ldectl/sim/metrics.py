@@ -168,6 +168,7 @@ class EpisodeRecorder:
         horizontal_sq = (vx * vx).addcmul_(vy, vy)
         speed = horizontal_sq.addcmul(vz, vz).sqrt_()
         flying = torch.rsub(self.arrived_f, 1.0).mul_(live_f)  # still on its way before this step
+        en_route = flying.clone() if geo.obstacle_sensed is not None else None
         self.energy_j.addcmul_(self.power.power_from(horizontal_sq, vz), flying, value=self.dt)
         newly = flying.mul_(at_slot)
         self.first_arrival_sum.addcmul_(newly, time)
@@ -178,10 +179,13 @@ class EpisodeRecorder:
         self.episode_reward.addcmul_(team_reward, live_f)
         self.steps += live
         if geo.obstacle_sensed is not None:
-            self._encounters(live_f, step_f, velocity, speed, geo.obstacle_sensed)
+            self._encounters(en_route, step_f, velocity, speed, geo.obstacle_sensed)
 
-    def _encounters(self, live_f: torch.Tensor, step_f: torch.Tensor, velocity: torch.Tensor, speed: torch.Tensor,
+    def _encounters(self, en_route: torch.Tensor, step_f: torch.Tensor, velocity: torch.Tensor, speed: torch.Tensor,
                     sensed: torch.Tensor) -> None:
+        # ``en_route`` (N, B): running and not arrived before this step. Only a drone still on its
+        # way can answer: the stop at its slot is arrival, not a response, so an encounter a drone
+        # flies through without turning stays unanswered.
         # pending encounters answered by this step's velocity
         ref = self.ref_velocity
         dot = ref[0] * velocity[0]
@@ -190,14 +194,14 @@ class EpisodeRecorder:
         ref_stopped = torch.le(self.ref_speed, STOP_SPEED, out=self._pair_flag)
         stopped = torch.le(speed, STOP_SPEED, out=self._flag)
         start_stop = torch.ne(ref_stopped, stopped, out=ref_stopped)
-        answered = torch.maximum(turned, start_stop, out=turned).mul_(self.pending_f).mul_(live_f)
+        answered = torch.maximum(turned, start_stop, out=turned).mul_(self.pending_f).mul_(en_route)
         waited = (step_f - self.encounter_step).mul_(answered)
         self.response_sum_s.add_(waited.sum(0), alpha=self.dt)
         self.answered += answered.sum(0)
         self.pending_f.sub_(answered)
         # obstacles entering the sensing range of drones still on their way: sensed ∧ ¬sensed_prev ∧ ¬pending
         # as 0/1 floats is (sensed − sensed_prev − pending)⁺; x·(1 − new) + y·new selects exactly
-        go = torch.rsub(self.arrived_f, 1.0).mul_(live_f)
+        go = torch.rsub(self.arrived_f, 1.0).mul_(en_route)  # and not arriving with this step either
         new = (sensed - self.sensed_prev).sub_(self.pending_f).clamp_min_(0.0).mul_(go)
         keep = torch.rsub(new, 1.0)
         self.encounter_step.mul_(keep).addcmul_(new, step_f)
