@@ -82,10 +82,12 @@ class MaddpgFamily:
         beta: float,
         lam: float,
         max_grad_norm: float | None,
+        action_penalty: float = 0.0,
     ) -> None:
         self.kind = kind
         self.gamma, self.tau, self.beta, self.lam = gamma, tau, beta, lam
         self.max_grad_norm = max_grad_norm
+        self.action_penalty = action_penalty
         self.policy = policy
         self.shared_encoder = critic_encoder is None
         self.critic_encoder = policy.encoder if critic_encoder is None else critic_encoder
@@ -185,15 +187,18 @@ class MaddpgFamily:
         # update actor (against the critics just updated; their weights stay fixed here)
         if self.shared_encoder:
             z = z.detach()  # the embeddings the critic step saw; the actor loss does not move the encoder
-            policy_actions = self.policy.actor(z)
+            raw = self.policy.actor.net(z)
         else:
             with torch.no_grad():
                 z = self.critic_encoder(obs)
-            policy_actions = self.policy(obs)
+            raw = self.policy.actor.net(self.policy.encoder(obs))
+        policy_actions = self.action_space.squash(raw)
         objective = self.global_critic(z, policy_actions)
         if self.local_critic is not None and self.beta > 0.0:
             objective = objective + self.beta * self.local_critic(z, policy_actions).sum(-1)
-        actor_loss = -objective.mean()
+        # A small penalty on the pre-squash output keeps the actor out of tanh
+        # saturation, where its direction and speed stop receiving gradient (ours).
+        actor_loss = -objective.mean() + self.action_penalty * raw.square().sum(-1).mean()
         stats["actor_loss"] = actor_loss
         stats["actor_grad_norm"] = self._step(self.actor_optimizer, actor_loss)
 
@@ -283,8 +288,14 @@ class MaddpgFamily:
 def build_encoder(spec: MaddpgFamilySpec, observation: ObservationSpec) -> nn.Module:
     """The encoder the spec's algorithm uses: GAT for LDE-/GAT-MADDPG, the flat MLP for MADDPG."""
     if isinstance(spec, LdeMaddpgSpec):
-        return GATEncoder(spec.embed_dim, layers=spec.gat_layers, heads=spec.gat_heads)
-    return MLPEncoder(spec.embed_dim, observation.max_neighbours, observation.max_obstacles)
+        return GATEncoder(
+            spec.embed_dim, layers=spec.gat_layers, heads=spec.gat_heads, own_velocity=spec.own_velocity,
+            fine_gain=spec.slot_fine_gain,
+        )
+    return MLPEncoder(
+        spec.embed_dim, observation.max_neighbours, observation.max_obstacles, own_velocity=spec.own_velocity,
+        fine_gain=spec.slot_fine_gain,
+    )
 
 
 def build_policy(
@@ -339,5 +350,6 @@ def build_maddpg_family(
         beta=beta,
         lam=lam,
         max_grad_norm=spec.max_grad_norm,
+        action_penalty=spec.action_penalty,
     )
     return learner

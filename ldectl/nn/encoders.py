@@ -26,6 +26,43 @@ from ldectl.sim.types import NEIGHBOUR_DIM, OBSTACLE_DIM, SELF_DIM, Observation
 LEAKY_SLOPE = 0.2  # negative slope of the attention logits' LeakyReLU (the usual GAT value, ours)
 
 
+SELF_INPUT_DIM = SELF_DIM + 5  # two offsets gain a log-distance each, the slot offset a fine copy (see compress_self_features)
+SLOT_FINE_GAIN = 10.0  # default gain of the fine slot offset: exact within position_scale / 10 (1 m by default) (ours)
+
+
+def compress_self_features(
+    self_features: torch.Tensor, own_velocity: bool = True, fine_gain: float = SLOT_FINE_GAIN
+) -> torch.Tensor:
+    """(…, 12) self features → (…, 17) network input with bounded offsets.
+
+    With ``own_velocity`` False the drone's own velocity is zeroed: under
+    first-order dynamics it is only the previous command, not state, and a
+    policy that reads it can latch onto "keep flying the way I flew".
+
+    The slot and goal offsets are scaled by r_sense, so at spawn they are
+    ~15 long and would saturate the first layer. Each offset x becomes
+    x / max(1, ‖x‖) (exact within one sensing radius, a unit direction beyond)
+    followed by log(1 + ‖x‖), keeping fine resolution near the slot and a
+    bounded, monotone code of distance far from it. The slot offset also
+    comes as a fine copy, g·x / max(1, ‖g·x‖) (g = ``fine_gain``, 10): exact
+    within 1 m of the slot (at the default scales), where stopping is decided, and a unit direction
+    beyond. Under first-order dynamics, v_max times this copy is the command
+    that lands on the slot in one step, so the actor can learn stopping as a
+    nearly linear map (ours). Velocity and scaled
+    position (already within [−1, 1]) pass through.
+    """
+    velocity, slot, goal, position = self_features.split(3, dim=-1)
+    parts = [velocity if own_velocity else torch.zeros_like(velocity)]
+    for offset in (slot, goal):
+        norm = offset.norm(dim=-1, keepdim=True)
+        parts += [offset / norm.clamp_min(1.0), torch.log1p(norm)]
+        if offset is slot:
+            fine = offset * fine_gain
+            parts.append(fine / fine.norm(dim=-1, keepdim=True).clamp_min(1.0))
+    parts.append(position)
+    return torch.cat(parts, dim=-1)
+
+
 def _masked(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """``values (..., S, F)`` with every slot whose ``mask (..., S)`` is False set to 0."""
     return torch.where(mask.unsqueeze(-1), values, torch.zeros((), dtype=values.dtype, device=values.device))
@@ -158,13 +195,15 @@ class SelfEncoder(nn.Module):
     ``forward(self_features (B, N, 12)) -> (B, N, out_dim)``.
     """
 
-    def __init__(self, width: int) -> None:
+    def __init__(self, width: int, own_velocity: bool = True, fine_gain: float = SLOT_FINE_GAIN) -> None:
         super().__init__()
-        self.net = mlp(SELF_DIM, [width], width, activate_output=True)
+        self.net = mlp(SELF_INPUT_DIM, [width], width, activate_output=True)
         self.out_dim = width
+        self.own_velocity = own_velocity
+        self.fine_gain = fine_gain
 
     def forward(self, self_features: torch.Tensor) -> torch.Tensor:
-        return self.net(self_features)
+        return self.net(compress_self_features(self_features, self.own_velocity, self.fine_gain))
 
 
 class GATEncoder(nn.Module):
@@ -174,10 +213,14 @@ class GATEncoder(nn.Module):
     wide (default ``embed_dim``, rounded up to a multiple of ``heads``).
     """
 
-    def __init__(self, embed_dim: int, layers: int, heads: int, width: int | None = None) -> None:
+    def __init__(
+        self, embed_dim: int, layers: int, heads: int, width: int | None = None, own_velocity: bool = True,
+        fine_gain: float = SLOT_FINE_GAIN,
+    ) -> None:
         super().__init__()
         width = width or embed_dim
-        self.self_encoder = SelfEncoder(width)
+        self.own_velocity = own_velocity
+        self.self_encoder = SelfEncoder(width, own_velocity, fine_gain)
         self.neighbour_encoder = NeighbourGAT(width, layers, heads)
         self.obstacle_encoder = ObstacleEncoder(width, heads)
         parts = self.self_encoder.out_dim + self.neighbour_encoder.out_dim + self.obstacle_encoder.out_dim
@@ -187,6 +230,8 @@ class GATEncoder(nn.Module):
     def forward(self, obs: Observation) -> torch.Tensor:
         own = self.self_encoder(obs.self_features)
         velocity = obs.self_features[..., 0:3]
+        if not self.own_velocity:
+            velocity = torch.zeros_like(velocity)
         neighbourhood = self.neighbour_encoder(velocity, obs.neighbours, obs.neighbour_mask)
         obstacles = self.obstacle_encoder(obs.obstacles, obs.obstacle_mask)
         return self.join(torch.cat([own, neighbourhood, obstacles], dim=-1))
@@ -209,7 +254,7 @@ def _fit_slots(values: torch.Tensor, mask: torch.Tensor, slots: int) -> tuple[to
 class MLPEncoder(nn.Module):
     """Plain MADDPG's encoder: the flat padded observation through an MLP (SPEC §12).
 
-    Input per drone: self (12) + K·6 neighbour features + K mask bits + M·7
+    Input per drone: compressed self (17) + K·6 neighbour features + K mask bits + M·7
     obstacle features + M mask bits, masked slots zeroed; K and M are fixed
     at construction. An observation with other padding is fitted to them
     (extra empty slots appended, or only the K / M nearest kept), so a
@@ -218,10 +263,15 @@ class MLPEncoder(nn.Module):
     ``forward(obs: Observation) -> z (B, N, embed_dim)``.
     """
 
-    def __init__(self, embed_dim: int, max_neighbours: int, max_obstacles: int, hidden: tuple[int, ...] | None = None) -> None:
+    def __init__(
+        self, embed_dim: int, max_neighbours: int, max_obstacles: int, hidden: tuple[int, ...] | None = None,
+        own_velocity: bool = True, fine_gain: float = SLOT_FINE_GAIN,
+    ) -> None:
         super().__init__()
+        self.own_velocity = own_velocity
+        self.fine_gain = fine_gain
         self.max_neighbours, self.max_obstacles = max_neighbours, max_obstacles
-        in_dim = SELF_DIM + max_neighbours * (NEIGHBOUR_DIM + 1) + max_obstacles * (OBSTACLE_DIM + 1)
+        in_dim = SELF_INPUT_DIM + max_neighbours * (NEIGHBOUR_DIM + 1) + max_obstacles * (OBSTACLE_DIM + 1)
         self.net = mlp(in_dim, hidden if hidden is not None else (2 * embed_dim,), embed_dim)
         self.embed_dim = embed_dim
 
@@ -231,7 +281,7 @@ class MLPEncoder(nn.Module):
         dtype = obs.self_features.dtype
         flat = torch.cat(
             [
-                obs.self_features,
+                compress_self_features(obs.self_features, self.own_velocity, self.fine_gain),
                 _masked(neighbours, neighbour_mask).flatten(2),
                 neighbour_mask.to(dtype),
                 _masked(obstacles, obstacle_mask).flatten(2),

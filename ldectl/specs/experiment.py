@@ -21,14 +21,33 @@ class _OffPolicySpec(SpecModel):
 
     gamma: float = Field(default=0.95, gt=0.0, le=1.0, description="Discount γ (paper).")
     tau: float = Field(default=0.01, gt=0.0, le=1.0, description="Soft target update rate τ (paper).")
-    lr_actor: float = Field(default=1e-4, gt=0.0, description="Actor learning rate (paper).")
+    lr_actor: float = Field(
+        default=1e-3, gt=0.0, description="Actor learning rate (ours; paper 1e-4, see --preset paper)."
+    )
     lr_critic: float = Field(default=1e-3, gt=0.0, description="Global and local critic learning rate (paper).")
-    batch_size: int = Field(default=512, ge=1, description="Minibatch size in transitions (paper).")
+    batch_size: int = Field(
+        default=64, ge=1, description="Minibatch size in transitions (ours, for CPU speed; paper 512, see --preset paper)."
+    )
     buffer_size: int = Field(default=1_000_000, ge=1, description="Replay capacity in transitions (paper).")
     actor_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Actor MLP widths (paper).")
     critic_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Critic MLP widths (ours).")
     embed_dim: int = Field(default=64, ge=1, description="Embedding size d_z (ours).")
     max_grad_norm: float | None = Field(default=10.0, gt=0.0, description="Gradient norm clip; null disables it (ours).")
+    own_velocity: bool = Field(
+        default=False,
+        description="Let the encoder read the drone's own velocity, which under first-order dynamics is its last command (ours).",
+    )
+    slot_fine_gain: float = Field(
+        default=10.0,
+        gt=0.0,
+        description=(
+            "Gain g of the fine copy of the slot offset the encoder reads, g·x / max(1, ‖g·x‖) with x the offset over "
+            "the position scale: exact within position_scale / g of the slot, where stopping is decided (ours)."
+        ),
+    )
+    action_penalty: float = Field(
+        default=1e-3, ge=0.0, description="Weight of the squared pre-squash actor output in the actor loss (ours)."
+    )
     shared_encoder: bool = Field(
         default=True,
         description="One encoder feeds actor and critics, trained by the critic loss (ours; false: separate encoders).",
@@ -83,10 +102,10 @@ class TrainingSpec(SpecModel):
     environments; one batched step of the world is ``num_envs`` frames.
     """
 
-    num_envs: int = Field(default=64, ge=1, description="Parallel environments B in the batched world (ours).")
+    num_envs: int = Field(default=16, ge=1, description="Parallel environments B in the batched world (ours).")
     warmup_steps: int = Field(default=2_000, ge=0, description="Frames of uniform random actions before learning starts (ours).")
     updates_per_step: float = Field(
-        default=0.5,
+        default=1.0,
         gt=0.0,
         description="Gradient updates per batched environment step, i.e. update-to-data ratio × B; fractions accumulate (ours).",
     )
@@ -94,6 +113,15 @@ class TrainingSpec(SpecModel):
         default=0.3, ge=0.0, description="Gaussian exploration noise std at the start, as a fraction of v_max (ours)."
     )
     noise_end: float = Field(default=0.05, ge=0.0, description="Noise std after decay, fraction of v_max (ours).")
+    random_action_prob: float = Field(
+        default=0.1,
+        ge=0.0,
+        le=1.0,
+        description=(
+            "After warm-up, the chance that a drone's noisy action is replaced by a uniform one from the whole action "
+            "space, so the critic sees slow commands where the actor flies fast (ours)."
+        ),
+    )
     noise_decay_steps: int = Field(default=80_000, ge=1, description="Frames over which the noise decays linearly (ours).")
     eval_every: int = Field(default=15_000, ge=1, description="Frames between held-out evaluations (ours).")
     eval_episodes: int = Field(default=32, ge=1, description="Episodes per held-out evaluation, run as one batch (ours).")
@@ -137,7 +165,7 @@ class ExperimentSpec(VersionedSpec):
     formation: str | FormationSpec = Field(default="diamond-9", description="Shipped formation name, a path, or an inline formation.")
     algorithm: AlgorithmSpec = Field(default_factory=LdeMaddpgSpec, description="Algorithm and its hyperparameters.")
     budget: BudgetSpec = Field(
-        default_factory=lambda: BudgetSpec(steps=120_000),
+        default_factory=lambda: BudgetSpec(steps=150_000),
         description=(
             "Training budget; the default fits about 10 minutes on 2 CPU cores (ours; paper: 200 episodes, see --preset paper)."
         ),

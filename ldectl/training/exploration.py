@@ -58,3 +58,16 @@ def uniform_actions(
         radius = drone.v_max * torch.rand((b, n, 1), generator=generator) ** (1.0 / dims)
         actions = direction * radius
     return actions.to(device)
+
+
+def mix_uniform_actions(
+    actions: torch.Tensor, prob: float, drone: DroneSpec, generator: torch.Generator, action_space: object
+) -> torch.Tensor:
+    """``actions (B, N, A)`` with each drone's command replaced, with chance ``prob``, by a uniform one (ours).
+
+    Both draws (the coin and the replacement) come from ``generator`` on the CPU.
+    """
+    b, n, _ = actions.shape
+    coin = torch.rand((b, n, 1), generator=generator) < prob
+    drawn = uniform_actions((b, n), drone, generator, actions.device).to(actions.dtype)
+    return torch.where(coin.to(actions.device), drawn, actions)

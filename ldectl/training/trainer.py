@@ -67,7 +67,7 @@ from ldectl.store.checkpoint import (
     unflatten_state,
 )
 from ldectl.store.registry import Run
-from ldectl.training.exploration import NoiseSchedule, uniform_actions
+from ldectl.training.exploration import NoiseSchedule, mix_uniform_actions, uniform_actions
 from ldectl.training.replay import ReplayBuffer
 
 logger = logging.getLogger(__name__)
@@ -387,6 +387,10 @@ class Trainer:
             actions = self.algo.action_space.clip(drawn)
         else:
             actions = self.algo.act(obs, self.noise.std(c.frames), self.generators["explore"])
+            if t.random_action_prob > 0.0:
+                actions = mix_uniform_actions(
+                    actions, t.random_action_prob, self.scenario.drone, self.generators["explore"], self.algo.action_space
+                )
         actions = actions.to(self.world.dtype)
         self._history[self._slots, self._episode_steps] = actions
         result = self.world.step(actions)
