@@ -35,6 +35,7 @@ import torch
 
 import ldectl
 from ldectl.errors import CheckpointError
+from ldectl.store.durable import fsync_dir, fsync_file
 
 FORMAT_NAME = "ldectl.checkpoint"
 FORMAT_VERSION = "1.0"
@@ -117,12 +118,12 @@ def save_checkpoint(
             for name in sorted(blob_texts):
                 blob_group.create_dataset(name, data=blob_texts[name], dtype=text_dtype)
             f.flush()
-        _fsync_file(tmp)
+        fsync_file(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     return digest
 
 
@@ -398,25 +399,8 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
         return h5py.File(path, mode)
 
 
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDWR)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some filesystems cannot fsync a directory; the rename is still atomic
-    finally:
-        os.close(fd)
 
 
 # ---------------------------------------------------------------------------

@@ -38,6 +38,7 @@ from typing import Any, Literal
 
 import ldectl
 from ldectl.errors import CheckpointError, RunNotFoundError, UsageError
+from ldectl.store.durable import fsync_dir
 from ldectl.store.index import RunIndex
 
 logger = logging.getLogger(__name__)
@@ -664,7 +665,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def _write_once_text(path: Path, text: str) -> None:
@@ -677,17 +678,6 @@ def _write_once_text(path: Path, text: str) -> None:
         raise CheckpointError(f"{path.name} exists and is written once", str(path), "") from exc
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # not every filesystem can fsync a directory; the rename is atomic anyway
-    finally:
-        os.close(fd)
 
 
 @contextmanager
