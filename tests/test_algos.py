@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from pydantic import TypeAdapter
@@ -107,17 +109,70 @@ def test_soft_update_moves_targets_by_tau() -> None:
 
 
 def test_targets_bootstrap_unless_terminated() -> None:
-    algo = learner("lde-maddpg")
+    algo = learner("lde-maddpg", target_noise=0.0)  # the smoothing noise has a test of its own
     batch = random_batch()
     batch.terminated = torch.ones_like(batch.terminated)
     y_global, y_local = algo.targets(batch)
-    assert torch.equal(y_global, batch.team_reward) and torch.equal(y_local, batch.rewards)
+    rewards, team = algo.learning_rewards(batch)
+    assert torch.equal(y_global, team) and torch.equal(y_local, rewards)
     batch.terminated = torch.zeros_like(batch.terminated)  # time-limit truncation is not an end
     y_global, _ = algo.targets(batch)
     with torch.no_grad():
         next_z = algo.target_critic_encoder(batch.next_obs)
-        expected = batch.team_reward + algo.gamma * algo.target_global_critic(next_z, algo.target_policy(batch.next_obs))
+        expected = algo.learning_rewards(batch)[1] + algo.gamma * algo.target_global_critic(next_z, algo.target_policy(batch.next_obs))
     torch.testing.assert_close(y_global, expected)
+
+
+def slot_obs(distances: list[float], scale: float) -> Observation:
+    """One transition's observation with drone i at ``distances[i]`` metres from its slot (along x)."""
+    obs = random_obs(1, seed=7)
+    features = torch.zeros(1, N, 12)
+    features[0, :, 3] = torch.tensor(distances) / scale
+    return Observation(**{**obs.__dict__, "self_features": features})
+
+
+def test_learning_rewards_add_the_potential_based_progress_shaping() -> None:
+    shaping = {"far_gain": 0.1, "near_gain": 2.0, "near_radius": 0.5}
+    algo = learner("lde-maddpg", shaping=shaping)
+    scale = OBSERVATION.position_scale
+    before, after = [3.0, 1.0, 0.2, 5.0], [2.0, 0.4, 0.0, 6.0]
+    batch = random_batch(b=1)
+    batch.obs, batch.next_obs = slot_obs(before, scale), slot_obs(after, scale)
+    batch.terminated = torch.zeros(1, dtype=torch.bool)
+
+    def phi(d: float) -> float:
+        return -0.1 * d - 2.0 * 0.5 * math.log(1.0 + d / 0.5)
+
+    rewards, team = algo.learning_rewards(batch)
+    shaped = [algo.gamma * phi(a) - phi(b) for b, a in zip(before, after, strict=True)]
+    expected = [r + f for r, f in zip(batch.rewards[0].tolist(), shaped, strict=True)]
+    assert rewards[0].tolist() == pytest.approx(expected, abs=1e-5)
+    assert team.item() == pytest.approx(batch.team_reward.item() + sum(shaped) / N, abs=1e-5)
+    assert shaped[0] > 0 and shaped[3] < 0  # closing in pays, drifting off costs
+    batch.terminated = torch.ones(1, dtype=torch.bool)  # Φ of a terminal state is 0
+    rewards, _ = algo.learning_rewards(batch)
+    assert rewards[0].tolist() == pytest.approx([r - phi(b) for r, b in zip(batch.rewards[0].tolist(), before, strict=True)], abs=1e-5)
+
+
+def test_zero_shaping_gains_leave_the_rewards_alone() -> None:
+    algo = learner("maddpg", shaping={"far_gain": 0.0, "near_gain": 0.0})
+    batch = random_batch()
+    rewards, team = algo.learning_rewards(batch)
+    assert rewards is batch.rewards and team is batch.team_reward
+
+
+def test_target_noise_is_clipped_and_repeats_for_the_same_update() -> None:
+    algo = learner("lde-maddpg", target_noise=0.5, target_noise_clip=0.1)
+    like = torch.zeros(64, N, 3)
+    first = algo._target_noise(like)
+    assert first.abs().max().item() == pytest.approx(0.1 * DRONE.v_max)  # std 5 m/s, clipped at 1 m/s
+    assert torch.equal(first, algo._target_noise(like))
+    algo.updates += 1
+    assert not torch.equal(first, algo._target_noise(like))
+    batch = random_batch()
+    batch.terminated = torch.zeros_like(batch.terminated)
+    plain = learner("lde-maddpg", target_noise=0.0)  # same seed, same weights
+    assert not torch.allclose(algo.targets(batch)[0], plain.targets(batch)[0])
 
 
 @pytest.mark.parametrize("kind", ["lde-maddpg", "maddpg"])
@@ -190,7 +245,8 @@ def test_act_adds_seeded_noise_and_stays_in_the_action_space() -> None:
 def test_concat_global_critic_is_tied_to_the_swarm_size() -> None:
     algo = learner("maddpg")
     with pytest.raises(ValueError, match="built for 4 drones"):
-        algo.update(Batch(**{**random_batch().__dict__, "obs": random_obs(32, 0, n=5)}))
+        five = {"obs": random_obs(32, 0, n=5), "next_obs": random_obs(32, 1, n=5), "actions": torch.zeros(32, 5, 3)}
+        algo.update(Batch(**{**random_batch().__dict__, **five, "rewards": torch.zeros(32, 5)}))
 
 
 # ---------------------------------------------------------------------- replay

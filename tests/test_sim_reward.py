@@ -118,6 +118,20 @@ def test_every_term_by_hand() -> None:
     assert r.team_reward[0].item() == pytest.approx(r.reward[0].mean().item())
 
 
+def test_credit_reward_gives_each_drone_its_own_share_of_the_global_term() -> None:
+    r = every_term_step(every_term_world(RewardSpec()))
+    # drone 0 sits on its slot, drone 1 is 1.25 m off it; L = 1 m: own shares 0 and −0.6·1.25
+    own = [0.0, -0.6 * 1.25]
+    expected = [r.reward[0, i].item() - r.terms["global"][0, i].item() + own[i] for i in range(2)]
+    assert r.credit_reward[0].tolist() == pytest.approx(expected)
+    assert r.credit_reward[0].sum().item() == pytest.approx(r.reward[0].sum().item())  # the same total
+
+
+def test_credit_reward_is_the_reward_without_a_global_term() -> None:
+    r = every_term_step(every_term_world(RewardSpec(terms=["collision", "arrival"])))
+    assert torch.equal(r.credit_reward, r.reward)
+
+
 @pytest.mark.parametrize("preset", sorted(REWARD_PRESETS))
 def test_presets_switch_exactly_their_terms(preset: str) -> None:
     full = every_term_step(every_term_world(RewardSpec(preset="A"))).terms

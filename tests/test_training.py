@@ -134,6 +134,22 @@ def test_a_short_run_beats_the_untrained_policy_on_the_same_seeds():
     assert {"train", "update", "eval"} <= kinds  # the closing eval runs even with eval_every out of reach
 
 
+@pytest.mark.parametrize("local_reward", ["own", "shared"])
+def test_the_replay_holds_the_reward_the_local_critic_is_told_to_learn_from(local_reward):
+    spec = tiny_spec().model_copy(deep=True)
+    spec.algorithm.local_reward = local_reward
+    trainer = Trainer(spec)
+    trainer.begin()
+    trainer.iteration()
+    stored = trainer.replay._data["rewards"][: trainer.world.num_envs]
+    team = trainer.replay._data["team_reward"][: trainer.world.num_envs]
+    torch.testing.assert_close(stored.mean(-1), team)  # either way the drones' mean is the team reward
+    spread = (stored[:, 0] - stored[:, 1]).abs().max().item()
+    # the two drones start at different distances from their slots: only their own shares tell them apart
+    # (no other term is active at spawn: no obstacle, no neighbour within d_safe, nobody on a slot)
+    assert (spread > 1e-3) == (local_reward == "own"), spread
+
+
 # -- checkpoints and resume ----------------------------------------------------
 
 

@@ -20,6 +20,16 @@ bootstraps):
 where primes are target networks, z′ the target critic encoder on o′ and
 μ′ the target policy.
 
+Learning rewards (ours, both documented in the spec). The replay holds the
+r_i the trainer chose: for LDE-MADDPG by default (``local_reward: own``) the
+drone's own share of the global term instead of the swarm mean, so that a
+drone's local critic sees its own progress at full strength rather than
+diluted by 1/N (the team reward, and so the global critic, is unchanged).
+Both critics then learn from r + F, F_i = γ(1 − done)·Φ_i(o′) − Φ_i(o) a
+potential-based progress shaping (``shaping``): it leaves the task's optimal
+policies unchanged and puts the "this step brings me closer" signal in the
+immediate reward, where a young critic can see it.
+
 Critic loss (eq. 3): mean over the batch of (y − Q_g)² + λ·Σ_i (y_i − Q_l,i)²,
 the sum over drones as the paper writes it.
 
@@ -49,7 +59,9 @@ from ldectl.nn.actor import ActionSpace, Actor, Policy
 from ldectl.nn.critics import ConcatCritic, LocalCritic, SetCritic
 from ldectl.nn.encoders import GATEncoder, MLPEncoder
 from ldectl.sim.types import Observation
-from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec
+
+SLOT_OFFSET = slice(3, 6)  # (slot − p_i) / position_scale within the self features (ldectl.sim.types)
+from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec, ShapingSpec
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
 if TYPE_CHECKING:
@@ -83,11 +95,19 @@ class MaddpgFamily:
         lam: float,
         max_grad_norm: float | None,
         action_penalty: float = 0.0,
+        shaping: ShapingSpec | None = None,
+        position_scale: float = 1.0,
+        target_noise: float = 0.0,
+        target_noise_clip: float = 0.0,
+        noise_seed: int = 0,
     ) -> None:
         self.kind = kind
         self.gamma, self.tau, self.beta, self.lam = gamma, tau, beta, lam
         self.max_grad_norm = max_grad_norm
         self.action_penalty = action_penalty
+        self.shaping = shaping if shaping is not None else ShapingSpec(far_gain=0.0, near_gain=0.0)
+        self.position_scale = position_scale
+        self.target_noise, self.target_noise_clip, self.noise_seed = target_noise, target_noise_clip, noise_seed
         self.policy = policy
         self.shared_encoder = critic_encoder is None
         self.critic_encoder = policy.encoder if critic_encoder is None else critic_encoder
@@ -145,6 +165,36 @@ class MaddpgFamily:
 
     # ------------------------------------------------------------------ learning
 
+    def potential(self, obs: Observation) -> torch.Tensor:
+        """Φ_i (…, N) of the progress shaping: −k·d − k_near·ρ·log(1 + d/ρ), d = ‖p_i − slot_i‖ in metres.
+
+        Its slope is k + k_near/(1 + d/ρ): about k far from the slot, k + k_near at it.
+        """
+        d = torch.linalg.vector_norm(obs.self_features[..., SLOT_OFFSET], dim=-1) * self.position_scale
+        phi = d * -self.shaping.far_gain
+        if self.shaping.near_gain > 0.0:
+            rho = self.shaping.near_radius
+            phi = phi - (self.shaping.near_gain * rho) * torch.log1p(d / rho)
+        return phi
+
+    @torch.no_grad()
+    def learning_rewards(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-drone (S, N) and team (S,) rewards the TD targets use: the stored ones plus the progress shaping
+        F_i = γ(1 − done)·Φ_i(o′) − Φ_i(o) (:meth:`potential`); the team reward gains the mean of the F_i."""
+        if self.shaping.far_gain == 0.0 and self.shaping.near_gain == 0.0:
+            return batch.rewards, batch.team_reward
+        not_done = 1.0 - batch.terminated.to(batch.rewards.dtype)
+        shaping = self.gamma * not_done.unsqueeze(-1) * self.potential(batch.next_obs) - self.potential(batch.obs)
+        return batch.rewards + shaping, batch.team_reward + shaping.mean(-1)
+
+    def _target_noise(self, like: torch.Tensor) -> torch.Tensor:
+        """Clipped Gaussian noise for the target actions, drawn from (noise seed, update number) so that a
+        resumed run draws what the uninterrupted one would."""
+        generator = torch.Generator().manual_seed((self.noise_seed * 1_000_003 + self.updates) % 2**63)
+        noise = torch.randn(like.shape, generator=generator).to(like.device, like.dtype)
+        limit = self.target_noise_clip * self.action_space.v_max
+        return (noise * (self.target_noise * self.action_space.v_max)).clamp_(-limit, limit)
+
     @torch.no_grad()
     def targets(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
         """TD targets y (S,) and y_i (S, N), the latter None without a local critic.
@@ -159,10 +209,14 @@ class MaddpgFamily:
         else:
             next_actions = self.target_policy(batch.next_obs)
             next_z = self.target_critic_encoder(batch.next_obs)
-        y_global = batch.team_reward + self.gamma * not_done * self.target_global_critic(next_z, next_actions)
+        if self.target_noise > 0.0:
+            next_actions = self.action_space.clip(next_actions + self._target_noise(next_actions))
+        next_q = self.target_global_critic(next_z, next_actions)
+        rewards, team_reward = self.learning_rewards(batch)
+        y_global = team_reward + self.gamma * not_done * next_q
         if self.target_local_critic is None:
             return y_global, None
-        y_local = batch.rewards + self.gamma * not_done.unsqueeze(-1) * self.target_local_critic(next_z, next_actions)
+        y_local = rewards + self.gamma * not_done.unsqueeze(-1) * self.target_local_critic(next_z, next_actions)
         return y_global, y_local
 
     def update(self, batch: Batch) -> dict[str, float]:
@@ -242,7 +296,8 @@ class MaddpgFamily:
         Keys: ``modules/<module>/<state-dict key>``,
         ``optimizers/<optimizer>/<parameter index>/<state field>`` (Adam's
         ``step``, ``exp_avg``, ``exp_avg_sq``; absent before the first
-        update), and ``counters/updates``. Optimiser hyperparameters are not
+        update), ``counters/updates`` and ``counters/noise_seed`` (the seed of
+        the target-smoothing noise). Optimiser hyperparameters are not
         stored: they come from the spec.
         """
         state: dict[str, torch.Tensor] = {}
@@ -254,6 +309,7 @@ class MaddpgFamily:
                 for field, value in fields.items():
                     state[f"optimizers/{name}/{index}/{field}"] = torch.as_tensor(value).detach().clone()
         state["counters/updates"] = torch.tensor(self.updates, dtype=torch.int64)
+        state["counters/noise_seed"] = torch.tensor(self.noise_seed, dtype=torch.int64)
         return state
 
     def load_state_tensors(self, state: dict[str, torch.Tensor]) -> None:
@@ -269,7 +325,7 @@ class MaddpgFamily:
             elif section == "optimizers" and owner in optimizers and item.count("/") == 1:
                 index, field = item.split("/")
                 optimizer_states[owner].setdefault(int(index), {})[field] = value.detach().clone()
-            elif key != "counters/updates":
+            elif key not in ("counters/updates", "counters/noise_seed"):
                 raise ValueError(f"state key {key!r} does not belong to a {self.kind} learner")
         for name, module in modules.items():
             try:
@@ -280,6 +336,8 @@ class MaddpgFamily:
             groups = optimizer.state_dict()["param_groups"]
             optimizer.load_state_dict({"state": optimizer_states[name], "param_groups": groups})
         self.updates = int(state["counters/updates"]) if "counters/updates" in state else 0
+        if "counters/noise_seed" in state:
+            self.noise_seed = int(state["counters/noise_seed"])
 
 
 # ---------------------------------------------------------------------- building
@@ -351,5 +409,10 @@ def build_maddpg_family(
         lam=lam,
         max_grad_norm=spec.max_grad_norm,
         action_penalty=spec.action_penalty,
+        shaping=spec.shaping,
+        target_noise=spec.target_noise,
+        target_noise_clip=spec.target_noise_clip,
+        noise_seed=seed if seed is not None else 0,
+        position_scale=observation.position_scale,
     )
     return learner

@@ -49,6 +49,9 @@ class StepResult:
     - ``reward`` (B, N): per-drone reward (sum of ``terms``); ``team_reward`` (B,): its mean over drones
     - ``done`` (B,) bool: the episode ended with this step; ``truncated`` (B,) bool: ended by T_max
     - ``terms``: each reward term of SPEC §7, weighted, (B, N); zeros when disabled
+    - ``credit_reward`` (B, N): ``reward`` with the shared global term replaced by the drone's own share of
+      it, w_g·‖p_i − slot_i‖/L without the 1/N mean; over the drones it sums to the same total (the
+      per-drone credit a local critic can learn from, ours)
     """
 
     obs: Observation
@@ -57,6 +60,7 @@ class StepResult:
     done: torch.Tensor
     truncated: torch.Tensor
     terms: dict[str, torch.Tensor]
+    credit_reward: torch.Tensor
 
 
 class World:
@@ -267,6 +271,11 @@ class World:
         terms_t = torch.stack(list(reward_terms(self._reward_cfg, geo, self._inv_length, outside, at_slot).values()))
         reward_t = terms_t.sum(0)  # (N, B)
         team = reward_t.mean(0)
+        if "global" in self._reward_cfg.enabled:
+            own = geo.slot_dist * self._inv_length * -self._reward_cfg.global_scale  # (N, B)
+            credit_t = reward_t - terms_t[REWARD_TERMS.index("global")] + own
+        else:
+            credit_t = reward_t
 
         self._hold.add_(1).mul_(at_slot.amin(0).to(torch.int64))
         time_up = self._step >= self._max_steps
@@ -285,7 +294,10 @@ class World:
         )
         self._finished |= ended
         terms = dict(zip(REWARD_TERMS, terms_t.permute(0, 2, 1).contiguous().unbind(0), strict=True))  # each (B, N)
-        return StepResult(obs=obs, reward=reward_t.T.contiguous(), team_reward=team, done=ended, truncated=truncated, terms=terms)
+        return StepResult(
+            obs=obs, reward=reward_t.T.contiguous(), team_reward=team, done=ended, truncated=truncated, terms=terms,
+            credit_reward=credit_t.T.contiguous(),
+        )
 
     def _measure(self) -> Geometry:
         return self._measurer(

@@ -16,6 +16,31 @@ from ldectl.specs.formation import FormationSpec
 from ldectl.specs.scenario import ScenarioSpec
 
 
+class ShapingSpec(SpecModel):
+    """Potential-based progress shaping of the learning rewards (ours; Ng, Harada and Russell, ICML 1999).
+
+    The critics learn from r_i + γ·Φ_i(s′) − Φ_i(s) with
+    Φ_i = −k·d − k_near·ρ·log(1 + d/ρ), d = ‖p_i − slot_i‖: a potential leaves
+    the optimal policies of the task unchanged, while the immediate reward now
+    says which step brings a drone closer, instead of leaving that to the
+    bootstrapped value. The environment reward, the metrics and every reported
+    reward are SPEC §7's, unshaped.
+    """
+
+    far_gain: float = Field(
+        default=0.08,
+        ge=0.0,
+        description=(
+            "k, per metre: the slope of Φ far from the slot; 0.08 ≈ w_g/(L·(1 − γ)) at the default scenario, so the "
+            "shaped value of hovering far away is nearly flat (ours)."
+        ),
+    )
+    near_gain: float = Field(
+        default=1.0, ge=0.0, description="k_near, per metre: the extra slope of Φ at the slot, where arrival is decided (ours)."
+    )
+    near_radius: float = Field(default=1.0, gt=0.0, description="ρ, metres: the extra slope halves at this distance (ours).")
+
+
 class _OffPolicySpec(SpecModel):
     """Hyperparameters shared by the MADDPG family (paper table 2)."""
 
@@ -48,6 +73,21 @@ class _OffPolicySpec(SpecModel):
     action_penalty: float = Field(
         default=1e-3, ge=0.0, description="Weight of the squared pre-squash actor output in the actor loss (ours)."
     )
+    shaping: ShapingSpec = Field(
+        default_factory=lambda: ShapingSpec(),
+        description="Potential-based shaping of the rewards the critics learn from (ours; zero gains disable it).",
+    )
+    target_noise: float = Field(
+        default=0.1,
+        ge=0.0,
+        description=(
+            "Std of the Gaussian noise on the target policy's actions in the TD targets, a fraction of v_max "
+            "(target policy smoothing as in TD3, ours; 0 is plain MADDPG)."
+        ),
+    )
+    target_noise_clip: float = Field(
+        default=0.25, ge=0.0, description="That noise is clipped to ± this fraction of v_max per axis (ours)."
+    )
     shared_encoder: bool = Field(
         default=True,
         description="One encoder feeds actor and critics, trained by the critic loss (ours; false: separate encoders).",
@@ -63,6 +103,13 @@ class LdeMaddpgSpec(_OffPolicySpec):
     global_critic: Literal["set", "concat"] = Field(default="set", description="`set` works for any N (ours); `concat` is paper eq. 11–12.")
     beta: float = Field(default=0.3, ge=0.0, description="Weight β of the local critic in the actor gradient (paper eq. 22).")
     lam: float = Field(default=1.0, ge=0.0, description="Weight λ of the local critic loss (ours, eq. 3).")
+    local_reward: Literal["own", "shared"] = Field(
+        default="own",
+        description=(
+            "Reward r_i the local critic learns from: `own` replaces the shared global term by the drone's own share "
+            "w_g·‖p_i − slot_i‖/L (the drone totals are unchanged), `shared` keeps SPEC §7's r_i with the 1/N mean (ours)."
+        ),
+    )
 
 
 class GatMaddpgSpec(LdeMaddpgSpec):
@@ -102,10 +149,10 @@ class TrainingSpec(SpecModel):
     environments; one batched step of the world is ``num_envs`` frames.
     """
 
-    num_envs: int = Field(default=16, ge=1, description="Parallel environments B in the batched world (ours).")
+    num_envs: int = Field(default=64, ge=1, description="Parallel environments B in the batched world (ours).")
     warmup_steps: int = Field(default=2_000, ge=0, description="Frames of uniform random actions before learning starts (ours).")
     updates_per_step: float = Field(
-        default=1.0,
+        default=4.0,
         gt=0.0,
         description="Gradient updates per batched environment step, i.e. update-to-data ratio × B; fractions accumulate (ours).",
     )
@@ -122,7 +169,7 @@ class TrainingSpec(SpecModel):
             "space, so the critic sees slow commands where the actor flies fast (ours)."
         ),
     )
-    noise_decay_steps: int = Field(default=80_000, ge=1, description="Frames over which the noise decays linearly (ours).")
+    noise_decay_steps: int = Field(default=120_000, ge=1, description="Frames over which the noise decays linearly (ours).")
     eval_every: int = Field(default=15_000, ge=1, description="Frames between held-out evaluations (ours).")
     eval_episodes: int = Field(default=32, ge=1, description="Episodes per held-out evaluation, run as one batch (ours).")
     eval_seed: int = Field(

@@ -300,6 +300,7 @@ class Trainer:
         self._history = torch.zeros(b, self.world.max_steps, n, a, device=self.device, dtype=self.world.dtype)
         self._episode_steps = torch.zeros(b, dtype=torch.int64, device=self.device)
         self._slots = torch.arange(b, device=self.device)
+        self._own_credit = getattr(spec.algorithm, "local_reward", "shared") == "own"
         self._obs: Observation | None = None
         self._started_at: float | None = None
 
@@ -394,7 +395,8 @@ class Trainer:
         actions = actions.to(self.world.dtype)
         self._history[self._slots, self._episode_steps] = actions
         result = self.world.step(actions)
-        self.replay.add(obs, actions, result.reward, result.team_reward, result.obs, result.done & ~result.truncated)
+        rewards = result.credit_reward if self._own_credit else result.reward
+        self.replay.add(obs, actions, rewards, result.team_reward, result.obs, result.done & ~result.truncated)
         self._episode_steps += 1
         c.frames += b
         c.env_steps += 1
