@@ -58,9 +58,7 @@ from torch import nn
 from ldectl.nn.actor import ActionSpace, Actor, Policy
 from ldectl.nn.critics import ConcatCritic, LocalCritic, SetCritic
 from ldectl.nn.encoders import GATEncoder, MLPEncoder
-from ldectl.sim.types import Observation
-
-SLOT_OFFSET = slice(3, 6)  # (slot − p_i) / position_scale within the self features (ldectl.sim.types)
+from ldectl.sim.types import SLOT_OFFSET, Observation
 from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec, ShapingSpec
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 

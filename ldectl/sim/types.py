@@ -11,6 +11,7 @@ from dataclasses import dataclass, fields
 import torch
 
 SELF_DIM = 12  # v_i (3), slot - p_i (3), goal - p_i (3), p_i scaled to [-1, 1] over the airspace (3)
+SLOT_OFFSET = slice(3, 6)  # where (slot − p_i) / position_scale sits within the self features
 NEIGHBOUR_DIM = 6  # p_j - p_i (3), v_j (3)
 OBSTACLE_DIM = 7  # p_k - p_i (3), v_k (3), r_k (1)
 
