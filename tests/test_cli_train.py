@@ -139,8 +139,12 @@ def test_damaged_checkpoint_exits_4_and_unknown_run_exits_5(tmp_path):
     payload = train_json(tmp_path, registry, "--steps", "64")
     run = Registry(registry).get(payload["run_id"])
     best = run.resolve_checkpoint("best")
+    with h5py.File(best, "r") as f:  # bit rot inside the largest tensor's stored bytes
+        tensors = []
+        f.visititems(lambda _, o: tensors.append((o.size, o.id.get_offset())) if isinstance(o, h5py.Dataset) else None)
+    size, offset = max(t for t in tensors if t[1] is not None)
     data = bytearray(best.read_bytes())
-    data[len(data) // 2] ^= 0xFF
+    data[offset + size // 2] ^= 0xFF
     best.write_bytes(bytes(data))
     damaged = invoke("eval", payload["run_id"], "--episodes", "2", "--registry", str(registry))
     assert damaged.exit_code == 4
