@@ -53,18 +53,24 @@ class RewardConfig:
         )
 
 
+def global_shares(cfg: RewardConfig, geo: Geometry, inv_length: torch.Tensor) -> torch.Tensor:
+    """Each drone's own share of the global term, −w_g·‖p_i − slot_i‖/L, (N, B); r_global is their mean."""
+    return geo.slot_dist * inv_length * -cfg.global_scale
+
+
 def reward_terms(
     cfg: RewardConfig,
     geo: Geometry,
     inv_length: torch.Tensor,
     outside: torch.Tensor,
     at_slot: torch.Tensor,
+    shares: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Weighted terms keyed by the names of ``REWARD_TERMS``, each (N, B) (environment last, like ``geo``;
     ``global`` may be a (B,) row broadcast over drones).
 
     ``inv_length`` (B,): 1/L; ``outside`` (N, B) float 0/1: p_i ∉ Ω; ``at_slot`` (N, B) float 0/1: within ε
-    of the slot.
+    of the slot; ``shares`` (N, B): :func:`global_shares`, when the caller has computed them already.
     """
     n, b = geo.slot_dist.shape
     dtype, dev = geo.slot_dist.dtype, geo.slot_dist.device
@@ -72,7 +78,8 @@ def reward_terms(
     zeros = lambda: torch.zeros(n, b, device=dev, dtype=dtype)  # noqa: E731
     terms: dict[str, torch.Tensor] = {}
     if "global" in on:
-        terms["global"] = geo.slot_dist.mean(0).mul_(inv_length).mul_(-cfg.global_scale).expand(n, b)
+        own = shares if shares is not None else global_shares(cfg, geo, inv_length)
+        terms["global"] = own.mean(0).expand(n, b)
     if "collision" in on:
         near = geo.nearest
         if near is None:

@@ -31,7 +31,7 @@ from ldectl.sim.metrics import EpisodeRecorder
 from ldectl.sim.motion import ObstacleField, ObstacleLayout
 from ldectl.sim.observe import Geometry, Measurer, ObservationBuilder, SensingConfig, planes
 from ldectl.sim.random_scenarios import MAX_TRIES, random_obstacles
-from ldectl.sim.reward import RewardConfig, reward_terms
+from ldectl.sim.reward import RewardConfig, global_shares, reward_terms
 from ldectl.sim.spawn import assign_slots, spawn_positions
 from ldectl.sim.types import Observation
 from ldectl.specs.checks import check_pair
@@ -268,14 +268,13 @@ class World:
         above = torch.gt(q, self._high_planes, out=self._outside_high)
         outside = torch.maximum(below, above, out=below).amax(0)  # (N, B)
         at_slot = torch.lt(geo.slot_dist, self._arrival_radius, out=self._at_slot)
-        terms_t = torch.stack(list(reward_terms(self._reward_cfg, geo, self._inv_length, outside, at_slot).values()))
+        with_global = "global" in self._reward_cfg.enabled
+        shares = global_shares(self._reward_cfg, geo, self._inv_length) if with_global else None
+        terms_t = torch.stack(list(reward_terms(self._reward_cfg, geo, self._inv_length, outside, at_slot, shares).values()))
         reward_t = terms_t.sum(0)  # (N, B)
         team = reward_t.mean(0)
-        if "global" in self._reward_cfg.enabled:
-            own = geo.slot_dist * self._inv_length * -self._reward_cfg.global_scale  # (N, B)
-            credit_t = reward_t - terms_t[REWARD_TERMS.index("global")] + own
-        else:
-            credit_t = reward_t
+        # the credit reward: the shared global term swapped for the drone's own share of it
+        credit_t = reward_t - terms_t[REWARD_TERMS.index("global")] + shares if shares is not None else reward_t
 
         self._hold.add_(1).mul_(at_slot.amin(0).to(torch.int64))
         time_up = self._step >= self._max_steps
