@@ -21,13 +21,7 @@ DRONE = DroneSpec()
 OBSERVATION = ObservationSpec(max_neighbours=K, max_obstacles=M)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """These tensors are tiny: one intra-op thread is faster, and immune to a busy machine's oversubscription."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def small_spec(kind: str, **overrides: object) -> AlgorithmSpec:

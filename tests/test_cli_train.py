@@ -16,7 +16,6 @@ from pathlib import Path
 
 import h5py
 import pytest
-import torch
 from typer.testing import CliRunner
 
 from ldectl.cli.main import app
@@ -41,12 +40,7 @@ TINY = {
 runner = CliRunner()
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def invoke(*args: str):

@@ -12,13 +12,7 @@ from ldectl.specs.scenario import DroneSpec
 EMBED = 16
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """These tensors are tiny: one intra-op thread is faster, and immune to a busy machine's oversubscription."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def random_obs(b: int, n: int, k: int, m: int, seed: int = 0, p_neighbour: float = 0.6, p_obstacle: float = 0.5) -> Observation:

@@ -56,12 +56,7 @@ def tiny_spec(steps: int = 2000, **training: object) -> ExperimentSpec:
     })
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # small tensors: one thread is faster and keeps results machine-independent
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 # -- exploration ---------------------------------------------------------------
