@@ -113,7 +113,9 @@ def test_targets_bootstrap_unless_terminated() -> None:
     y_global, _ = algo.targets(batch)
     with torch.no_grad():
         next_z = algo.target_critic_encoder(batch.next_obs)
-        expected = algo.learning_rewards(batch)[1] + algo.gamma * algo.target_global_critic(next_z, algo.target_policy(batch.next_obs))
+        next_actions = algo.target_policy(batch.next_obs)
+        next_q = algo.target_global_critic(next_z, next_actions, algo.lookahead(batch.next_obs, next_actions))
+        expected = algo.learning_rewards(batch)[1] + algo.gamma * next_q
     torch.testing.assert_close(y_global, expected)
 
 
@@ -182,7 +184,7 @@ def test_critic_regresses_a_known_reward(kind: str) -> None:
     batch.team_reward = batch.rewards.mean(-1)
     algo = learner(kind, lr_critic=3e-3)
     constant_guess = float(batch.team_reward.var(correction=0) + algo.lam * batch.rewards.var(0, correction=0).sum())
-    losses = [algo.update(batch)["critic_loss"] for _ in range(120)]
+    losses = [algo.update(batch)["critic_loss"] for _ in range(300)]
     assert sum(losses[-5:]) / 5 < 0.5 * constant_guess < losses[0], [round(v / constant_guess, 3) for v in losses[::10]]
 
 

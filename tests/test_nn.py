@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
 from ldectl.nn import ActionSpace, Actor, ConcatCritic, GATEncoder, LocalCritic, MLPEncoder, Policy, SetCritic
+from ldectl.nn.critics import neighbour_lookahead, slot_lookahead
 from ldectl.sim.types import Observation
 from ldectl.specs.scenario import DroneSpec
 
@@ -186,3 +189,53 @@ def test_set_critic_works_for_any_swarm_size() -> None:
     critic = SetCritic(EMBED, 2, [32, 32], action_scale=10.0)
     for n in (1, 9, 64):
         assert critic(torch.randn(3, n, EMBED), torch.randn(3, n, 2)).shape == (3,)
+
+
+def test_lookahead_features_are_the_next_slot_offset_by_hand() -> None:
+    # Slot 2 m ahead along x (scale 10 → 0.2); commanding 15 m/s for dt = 0.1 s lands 0.5 m past it.
+    features = torch.zeros(1, 1, 12)
+    features[0, 0, 3] = 0.2
+    actions = torch.tensor([[[15.0, 0.0, 0.0]]])
+    got = slot_lookahead(features, actions, dt=0.1, position_scale=10.0, fine_gain=10.0)
+    # y = 0.2 − 0.15 = 0.05 (0.5 m): fine copy 0.5 along x (inside its exact range), log(1 + 0.05)
+    torch.testing.assert_close(got, torch.tensor([[[0.5, 0.0, 0.0, math.log(1.05)]]]))
+    # Landing on the slot zeroes the features; far from it the fine copy is a unit direction.
+    land = slot_lookahead(features, torch.tensor([[[20.0, 0.0, 0.0]]]), dt=0.1, position_scale=10.0, fine_gain=10.0)
+    torch.testing.assert_close(land, torch.zeros(1, 1, 4))
+    features[0, 0, 4] = -3.0  # 30 m away along −y
+    far = slot_lookahead(features, torch.zeros(1, 1, 3), dt=0.1, position_scale=10.0, fine_gain=10.0)
+    assert far[0, 0, 1].item() == pytest.approx(-0.9978, abs=1e-4) and far[0, 0, :3].norm().item() == pytest.approx(1.0)
+
+
+def test_lookahead_pads_planar_actions_and_reaches_the_critic() -> None:
+    features = torch.zeros(2, 3, 12)
+    features[..., 3:6] = torch.tensor([0.1, 0.0, 0.05])
+    planar = slot_lookahead(features, torch.full((2, 3, 2), 10.0), dt=0.1, position_scale=10.0, fine_gain=10.0)
+    # x: 0.1 − 0.1 = 0; y: 0 − 0.1 = −0.1; z untouched 0.05 → ‖g·y‖ > 1, so a unit direction
+    expected = torch.tensor([0.0, -0.1, 0.05]) / math.hypot(0.1, 0.05)
+    torch.testing.assert_close(planar[0, 0, :3], expected)
+    critic = SetCritic(EMBED, 2, [32, 32], action_scale=10.0, extra_dims=4)
+    z = torch.randn(2, 3, EMBED)
+    assert not torch.equal(critic(z, torch.zeros(2, 3, 2), planar), critic(z, torch.zeros(2, 3, 2), torch.zeros_like(planar)))
+
+
+def test_neighbour_lookahead_by_hand() -> None:
+    # One neighbour 3 m ahead along x, hovering; the drone commands 10 m/s towards it for dt = 0.1 s:
+    # next step it is 2 m ahead, proximity 1 − 2/4 = 0.5 along +x.
+    neighbours = torch.zeros(1, 1, 2, 6)
+    neighbours[0, 0, 0, 0] = 0.3  # scaled by 10
+    neighbours[0, 0, 1, :3] = torch.tensor([0.05, 0.0, 0.0])  # padding: must not count
+    mask = torch.tensor([[[True, False]]])
+    toward = torch.tensor([[[10.0, 0.0, 0.0]]])
+    kwargs = {"dt": 0.1, "position_scale": 10.0, "velocity_scale": 10.0, "reach": 4.0}
+    got = neighbour_lookahead(neighbours, mask, toward, **kwargs)
+    torch.testing.assert_close(got, torch.tensor([[[0.5, 0.0, 0.0, 0.5]]]))
+    # Its own velocity counts: the neighbour flying away at 10 m/s keeps the gap at 3 m.
+    fleeing = neighbours.clone()
+    fleeing[0, 0, 0, 3] = 1.0
+    torch.testing.assert_close(neighbour_lookahead(fleeing, mask, toward, **kwargs), torch.tensor([[[0.25, 0.0, 0.0, 0.25]]]))
+    # Flying away, or nobody within reach, gives zeros.
+    away = neighbour_lookahead(neighbours, mask, -toward, **kwargs)
+    torch.testing.assert_close(away, torch.zeros(1, 1, 4))
+    empty = neighbour_lookahead(neighbours[:, :, :0], mask[:, :, :0], toward, **kwargs)
+    torch.testing.assert_close(empty, torch.zeros(1, 1, 4))

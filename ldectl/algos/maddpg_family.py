@@ -30,6 +30,14 @@ potential-based progress shaping (``shaping``): it leaves the task's optimal
 policies unchanged and puts the "this step brings me closer" signal in the
 immediate reward, where a young critic can see it.
 
+Lookahead (ours, ``critic_lookahead``). Beside each a_i the critics read
+features of where a_i takes drone i one step ahead, exact under first-order
+dynamics: the slot offset x_i − dt·a_i and the sensed neighbours' offsets
+r_ij + dt·(v_j − a_i) (:meth:`lookahead`). They are functions of (o, a), so
+Q(z, a, lookahead(o, a)) is still a critic of the state and the action; the
+actor's gradient flows through them, which is the point: "this command
+lands on the slot" becomes a feature instead of a learnt subtraction.
+
 Critic loss (eq. 3): mean over the batch of (y − Q_g)² + λ·Σ_i (y_i − Q_l,i)²,
 the sum over drones as the paper writes it.
 
@@ -50,17 +58,28 @@ in keeping with the role the paper gives it; tune β in the spec.
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from ldectl.nn.actor import ActionSpace, Actor, Policy
-from ldectl.nn.critics import ConcatCritic, LocalCritic, SetCritic
-from ldectl.nn.encoders import GATEncoder, MLPEncoder
+from ldectl.nn.critics import (
+    LOOKAHEAD_DIMS,
+    NEIGHBOUR_REACH,
+    ConcatCritic,
+    LocalCritic,
+    SetCritic,
+    neighbour_lookahead,
+    slot_lookahead,
+)
+from ldectl.nn.encoders import SLOT_FINE_GAIN, GATEncoder, MLPEncoder
 from ldectl.sim.types import SLOT_OFFSET, Observation
 from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec, ShapingSpec
-from ldectl.specs.scenario import DroneSpec, ObservationSpec
+from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec
+
+DEFAULT_DT = EpisodeSpec.model_fields["dt"].default
 
 if TYPE_CHECKING:
     from ldectl.training.replay import Batch
@@ -98,6 +117,11 @@ class MaddpgFamily:
         target_noise: float = 0.0,
         target_noise_clip: float = 0.0,
         noise_seed: int = 0,
+        lookahead: Sequence[str] = (),
+        dt: float = DEFAULT_DT,
+        fine_gain: float = SLOT_FINE_GAIN,
+        velocity_scale: float = 1.0,
+        neighbour_reach: float = 1.0,
     ) -> None:
         self.kind = kind
         self.gamma, self.tau, self.beta, self.lam = gamma, tau, beta, lam
@@ -105,6 +129,8 @@ class MaddpgFamily:
         self.action_penalty = action_penalty
         self.shaping = shaping if shaping is not None else ShapingSpec(far_gain=0.0, near_gain=0.0)
         self.position_scale = position_scale
+        self.lookahead_parts, self.dt, self.fine_gain = tuple(lookahead), dt, fine_gain
+        self.velocity_scale, self.neighbour_reach = velocity_scale, neighbour_reach
         self.target_noise, self.target_noise_clip, self.noise_seed = target_noise, target_noise_clip, noise_seed
         self.policy = policy
         self.shared_encoder = critic_encoder is None
@@ -185,6 +211,26 @@ class MaddpgFamily:
         shaping = self.gamma * not_done.unsqueeze(-1) * self.potential(batch.next_obs) - self.potential(batch.obs)
         return batch.rewards + shaping, batch.team_reward + shaping.mean(-1)
 
+    def lookahead(self, obs: Observation, actions: torch.Tensor) -> torch.Tensor | None:
+        """The action-dependent critic features of the spec's ``critic_lookahead`` parts, joined in its order
+        (:func:`slot_lookahead`, :func:`neighbour_lookahead`); None without any."""
+        parts = []
+        for part in self.lookahead_parts:
+            if part == "slot":
+                parts.append(
+                    slot_lookahead(
+                        obs.self_features, actions, dt=self.dt, position_scale=self.position_scale, fine_gain=self.fine_gain
+                    )
+                )
+            else:
+                parts.append(
+                    neighbour_lookahead(
+                        obs.neighbours, obs.neighbour_mask, actions, dt=self.dt, position_scale=self.position_scale,
+                        velocity_scale=self.velocity_scale, reach=self.neighbour_reach,
+                    )
+                )
+        return torch.cat(parts, dim=-1) if parts else None
+
     def _target_noise(self, like: torch.Tensor) -> torch.Tensor:
         """Clipped Gaussian noise for the target actions, drawn from (noise seed, update number) so that a
         resumed run draws what the uninterrupted one would."""
@@ -209,12 +255,13 @@ class MaddpgFamily:
             next_z = self.target_critic_encoder(batch.next_obs)
         if self.target_noise > 0.0:
             next_actions = self.action_space.clip(next_actions + self._target_noise(next_actions))
-        next_q = self.target_global_critic(next_z, next_actions)
+        next_extra = self.lookahead(batch.next_obs, next_actions)
+        next_q = self.target_global_critic(next_z, next_actions, next_extra)
         rewards, team_reward = self.learning_rewards(batch)
         y_global = team_reward + self.gamma * not_done * next_q
         if self.target_local_critic is None:
             return y_global, None
-        y_local = rewards + self.gamma * not_done.unsqueeze(-1) * self.target_local_critic(next_z, next_actions)
+        y_local = rewards + self.gamma * not_done.unsqueeze(-1) * self.target_local_critic(next_z, next_actions, next_extra)
         return y_global, y_local
 
     def update(self, batch: Batch) -> dict[str, float]:
@@ -224,12 +271,13 @@ class MaddpgFamily:
 
         # update critics
         z = self.critic_encoder(obs)
-        q_global = self.global_critic(z, actions)
+        extra = self.lookahead(obs, actions)
+        q_global = self.global_critic(z, actions, extra)
         global_loss = (y_global - q_global).square().mean()
         critic_loss = global_loss
         stats = {"global_critic_loss": global_loss, "q_global": q_global.mean()}
         if self.local_critic is not None and y_local is not None:
-            q_local = self.local_critic(z, actions)
+            q_local = self.local_critic(z, actions, extra)
             local_loss = (y_local - q_local).square().sum(-1).mean()
             critic_loss = critic_loss + self.lam * local_loss
             stats |= {"local_critic_loss": local_loss, "q_local": q_local.mean()}
@@ -245,9 +293,10 @@ class MaddpgFamily:
                 z = self.critic_encoder(obs)
             raw = self.policy.actor.net(self.policy.encoder(obs))
         policy_actions = self.action_space.squash(raw)
-        objective = self.global_critic(z, policy_actions)
+        extra = self.lookahead(obs, policy_actions)
+        objective = self.global_critic(z, policy_actions, extra)
         if self.local_critic is not None and self.beta > 0.0:
-            objective = objective + self.beta * self.local_critic(z, policy_actions).sum(-1)
+            objective = objective + self.beta * self.local_critic(z, policy_actions, extra).sum(-1)
         # A small penalty on the pre-squash output keeps the actor out of tanh
         # saturation, where its direction and speed stop receiving gradient (ours).
         actor_loss = -objective.mean() + self.action_penalty * raw.square().sum(-1).mean()
@@ -370,8 +419,10 @@ def build_maddpg_family(
     device: torch.device | str = "cpu",
     *,
     seed: int | None = None,
+    dt: float = DEFAULT_DT,
 ) -> MaddpgFamily:
-    """The learner for ``spec.kind``; ``num_agents`` matters only for the concat critic.
+    """The learner for ``spec.kind``; ``num_agents`` matters only for the concat critic, ``dt`` (the
+    scenario's time step) only for the critics' lookahead features.
 
     With ``seed`` the initial weights come from ``torch.manual_seed(seed)``
     without touching the global RNG; without it, from the global RNG. Weights
@@ -385,12 +436,13 @@ def build_maddpg_family(
         policy = build_policy(spec, drone, observation)
         critic_encoder = None if spec.shared_encoder else build_encoder(spec, observation)
         dims, scale, hidden = drone.action_dims, drone.v_max, spec.critic_hidden
+        extra = sum(LOOKAHEAD_DIMS[part] for part in spec.critic_lookahead)
         if isinstance(spec, MaddpgSpec) or spec.global_critic == "concat":
-            global_critic: nn.Module = ConcatCritic(spec.embed_dim, dims, hidden, scale, num_agents)
+            global_critic: nn.Module = ConcatCritic(spec.embed_dim, dims, hidden, scale, num_agents, extra)
         else:
-            global_critic = SetCritic(spec.embed_dim, dims, hidden, scale)
+            global_critic = SetCritic(spec.embed_dim, dims, hidden, scale, extra)
         with_local = spec.kind == "lde-maddpg"
-        local_critic = LocalCritic(spec.embed_dim, dims, hidden, scale) if with_local else None
+        local_critic = LocalCritic(spec.embed_dim, dims, hidden, scale, extra) if with_local else None
     beta = spec.beta if isinstance(spec, LdeMaddpgSpec) else 0.0
     lam = spec.lam if isinstance(spec, LdeMaddpgSpec) else 0.0
     learner = MaddpgFamily(
@@ -412,5 +464,10 @@ def build_maddpg_family(
         target_noise_clip=spec.target_noise_clip,
         noise_seed=seed if seed is not None else 0,
         position_scale=observation.position_scale,
+        lookahead=spec.critic_lookahead,
+        dt=dt,
+        fine_gain=spec.slot_fine_gain,
+        velocity_scale=observation.velocity_scale,
+        neighbour_reach=NEIGHBOUR_REACH * drone.safe_distance,
     )
     return learner

@@ -3,7 +3,7 @@
 Keys are the strings used in specs (``algorithm.kind``) and on the command line.
 
 - ``ALGORITHMS``: learners, each built by
-  ``builder(algo_spec, drone_spec, observation_spec, num_agents, device, *, seed=None)``.
+  ``builder(algo_spec, drone_spec, observation_spec, num_agents, device, *, seed=None, dt=...)``.
 - ``CONTROLLERS``: non-learning controllers (``straight``, ``apf``, later
   ``cbf``), each built by ``factory(scenario) -> policy``; the dict lives in
   :mod:`ldectl.algos.controllers` and is re-exported here so both kinds of
@@ -17,7 +17,7 @@ from collections.abc import Callable
 import torch
 
 from ldectl.algos.controllers import CONTROLLERS
-from ldectl.algos.maddpg_family import MaddpgFamily, MaddpgFamilySpec, build_maddpg_family
+from ldectl.algos.maddpg_family import DEFAULT_DT, MaddpgFamily, MaddpgFamilySpec, build_maddpg_family
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
 AlgorithmBuilder = Callable[..., MaddpgFamily]
@@ -39,10 +39,11 @@ def build_algorithm(
     device: torch.device | str = "cpu",
     *,
     seed: int | None = None,
+    dt: float = DEFAULT_DT,
 ) -> MaddpgFamily:
-    """Build the learner named by ``algo_spec.kind``."""
+    """Build the learner named by ``algo_spec.kind``; ``dt`` is the scenario's time step."""
     try:
         builder = ALGORITHMS[algo_spec.kind]
     except KeyError:
         raise ValueError(f"unknown algorithm {algo_spec.kind!r}; known: {', '.join(sorted(ALGORITHMS))}") from None
-    return builder(algo_spec, drone_spec, obs_spec, num_agents, device, seed=seed)
+    return builder(algo_spec, drone_spec, obs_spec, num_agents, device, seed=seed, dt=dt)

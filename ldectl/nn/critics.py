@@ -2,6 +2,10 @@
 
 Each critic takes embeddings from a critic encoder and actions in m/s; it
 divides actions by ``action_scale`` (v_max) itself, so its inputs are O(1).
+A critic built with ``extra_dims`` > 0 also reads per-drone features
+``extra (B, N, extra_dims)`` that depend on the action (the learner's
+lookahead, see :func:`slot_lookahead` and :func:`neighbour_lookahead`),
+joined to each drone's action.
 """
 
 from __future__ import annotations
@@ -12,6 +16,76 @@ import torch
 from torch import nn
 
 from ldectl.nn.mlp import mlp
+from ldectl.sim.types import SLOT_OFFSET
+
+SLOT_LOOKAHEAD_DIM = 4  # fine copy of the next slot offset (3) and its log-distance (1)
+NEIGHBOUR_LOOKAHEAD_DIM = 4  # summed proximity-weighted directions to the neighbours next step (3), the largest proximity (1)
+LOOKAHEAD_DIMS = {"slot": SLOT_LOOKAHEAD_DIM, "neighbours": NEIGHBOUR_LOOKAHEAD_DIM}
+NEIGHBOUR_REACH = 2.0  # the neighbour lookahead sees neighbours within this many d_safe (ours)
+
+
+def slot_lookahead(
+    self_features: torch.Tensor, actions: torch.Tensor, *, dt: float, position_scale: float, fine_gain: float
+) -> torch.Tensor:
+    """Each drone's slot offset one step ahead under its command, coded for a critic: (B, N, 4).
+
+    Under first-order dynamics (SPEC §2) the next offset is exactly
+    y = x − dt·a, with x the slot offset; in units of ``position_scale`` the
+    features are the fine copy g·y / max(1, ‖g·y‖) (as the encoder codes x)
+    and log(1 + ‖y‖). A critic that reads them can rank "this command lands
+    on the slot" without first learning to subtract the action from the
+    offset (ours). Actions with fewer than 3 axes (the planar variant) keep
+    their altitude: the missing axes count as 0.
+    """
+    offset = self_features[..., SLOT_OFFSET]
+    ahead = offset - _spatial(actions, offset.shape[-1]) * (dt / position_scale)
+    fine = ahead * fine_gain
+    fine = fine / fine.norm(dim=-1, keepdim=True).clamp_min(1.0)
+    return torch.cat([fine, torch.log1p(ahead.norm(dim=-1, keepdim=True))], dim=-1)
+
+
+def neighbour_lookahead(
+    neighbours: torch.Tensor,
+    neighbour_mask: torch.Tensor,
+    actions: torch.Tensor,
+    *,
+    dt: float,
+    position_scale: float,
+    velocity_scale: float,
+    reach: float,
+) -> torch.Tensor:
+    """Where each sensed neighbour will be one step ahead, relative to the drone under its command: (B, N, 4).
+
+    A neighbour j at r = p_j − p_i flying v_j (its last command, the one
+    first-order dynamics keep if it does not change) will be at
+    r′ = r + dt·(v_j − a_i). Each neighbour gets a proximity
+    w = max(0, 1 − ‖r′‖/``reach``) (1 at contact, 0 from ``reach`` metres);
+    the features are Σ_j w_j·r′_j/‖r′_j‖ and max_j w_j, zero with no
+    neighbour within reach (ours). Permutation- and padding-invariant, and
+    they tell a critic which commands close in on a neighbour.
+    """
+    relative = neighbours[..., 0:3] * position_scale
+    velocity = neighbours[..., 3:6] * velocity_scale
+    step = _spatial(actions, 3).unsqueeze(-2)
+    ahead = relative + dt * (velocity - step)  # (B, N, K, 3) metres
+    distance = ahead.norm(dim=-1, keepdim=True)
+    proximity = (1.0 - distance / reach).clamp_min(0.0) * neighbour_mask.unsqueeze(-1)
+    direction = ahead / distance.clamp_min(1e-6)
+    pulled = (proximity * direction).sum(-2)
+    closest = proximity.amax(-2) if proximity.shape[-2] > 0 else proximity.sum(-2)
+    return torch.cat([pulled, closest], dim=-1)
+
+
+def _spatial(actions: torch.Tensor, dims: int) -> torch.Tensor:
+    """Actions padded with zeros to ``dims`` spatial axes (the planar variant commands no climb)."""
+    if actions.shape[-1] < dims:
+        return torch.nn.functional.pad(actions, (0, dims - actions.shape[-1]))
+    return actions
+
+
+def _joined(actions: torch.Tensor, action_scale: float, extra: torch.Tensor | None) -> torch.Tensor:
+    scaled = actions / action_scale
+    return scaled if extra is None else torch.cat([scaled, extra], dim=-1)
 
 
 class SetCritic(nn.Module):
@@ -20,54 +94,66 @@ class SetCritic(nn.Module):
     Q_g = ρ(mean_i φ([z_i, a_i / v_max])), φ the first hidden layer shared by
     all drones, ρ the remaining hidden layers and a scalar output.
 
-    ``forward(z (B, N, embed_dim), actions (B, N, A)) -> (B,)``.
+    ``forward(z (B, N, embed_dim), actions (B, N, A), extra=None) -> (B,)``.
     """
 
-    def __init__(self, embed_dim: int, action_dims: int, hidden: Sequence[int], action_scale: float) -> None:
+    def __init__(
+        self, embed_dim: int, action_dims: int, hidden: Sequence[int], action_scale: float, extra_dims: int = 0
+    ) -> None:
         super().__init__()
-        self.per_drone = mlp(embed_dim + action_dims, [], hidden[0], activate_output=True)
+        self.per_drone = mlp(embed_dim + action_dims + extra_dims, [], hidden[0], activate_output=True)
         self.head = mlp(hidden[0], hidden[1:], 1)
         self.action_scale = action_scale
 
-    def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        per_drone = self.per_drone(torch.cat([z, actions / self.action_scale], dim=-1))
+    def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+        per_drone = self.per_drone(torch.cat([z, _joined(actions, self.action_scale, extra)], dim=-1))
         return self.head(per_drone.mean(dim=1)).squeeze(-1)
 
 
 class ConcatCritic(nn.Module):
     """The paper's global critic (eq. 11–12): an MLP on all embeddings and actions, fixed N.
 
-    ``forward(z (B, N, embed_dim), actions (B, N, A)) -> (B,)``; N must equal ``num_agents``.
+    ``forward(z (B, N, embed_dim), actions (B, N, A), extra=None) -> (B,)``; N must equal ``num_agents``.
     """
 
-    def __init__(self, embed_dim: int, action_dims: int, hidden: Sequence[int], action_scale: float, num_agents: int) -> None:
+    def __init__(
+        self,
+        embed_dim: int,
+        action_dims: int,
+        hidden: Sequence[int],
+        action_scale: float,
+        num_agents: int,
+        extra_dims: int = 0,
+    ) -> None:
         super().__init__()
-        self.net = mlp(num_agents * (embed_dim + action_dims), hidden, 1)
+        self.net = mlp(num_agents * (embed_dim + action_dims + extra_dims), hidden, 1)
         self.num_agents = num_agents
         self.action_scale = action_scale
 
-    def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
         b, n, _ = z.shape
         if n != self.num_agents:
             raise ValueError(
                 f"the concat critic was built for {self.num_agents} drones and got {n}; "
                 "use global_critic: set for other swarm sizes"
             )
-        joint = torch.cat([z.reshape(b, -1), (actions / self.action_scale).reshape(b, -1)], dim=-1)
+        joint = torch.cat([z.reshape(b, -1), _joined(actions, self.action_scale, extra).reshape(b, -1)], dim=-1)
         return self.net(joint).squeeze(-1)
 
 
 class LocalCritic(nn.Module):
     """Q_l(z_i, a_i, z̄), z̄ the swarm's mean embedding (paper eq. 14–17); shared by all drones.
 
-    ``forward(z (B, N, embed_dim), actions (B, N, A)) -> (B, N)``.
+    ``forward(z (B, N, embed_dim), actions (B, N, A), extra=None) -> (B, N)``.
     """
 
-    def __init__(self, embed_dim: int, action_dims: int, hidden: Sequence[int], action_scale: float) -> None:
+    def __init__(
+        self, embed_dim: int, action_dims: int, hidden: Sequence[int], action_scale: float, extra_dims: int = 0
+    ) -> None:
         super().__init__()
-        self.net = mlp(2 * embed_dim + action_dims, hidden, 1)
+        self.net = mlp(2 * embed_dim + action_dims + extra_dims, hidden, 1)
         self.action_scale = action_scale
 
-    def forward(self, z: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
         context = z.mean(dim=1, keepdim=True).expand_as(z)
-        return self.net(torch.cat([z, actions / self.action_scale, context], dim=-1)).squeeze(-1)
+        return self.net(torch.cat([z, _joined(actions, self.action_scale, extra), context], dim=-1)).squeeze(-1)

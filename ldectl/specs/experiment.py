@@ -88,10 +88,25 @@ class _OffPolicySpec(SpecModel):
     target_noise_clip: float = Field(
         default=0.25, ge=0.0, description="That noise is clipped to ± this fraction of v_max per axis (ours)."
     )
+    critic_lookahead: list[Literal["slot", "neighbours"]] = Field(
+        default_factory=lambda: ["slot", "neighbours"],
+        description=(
+            "Action-dependent features the critics read beside each action, exact or nearly so under first-order "
+            "dynamics: `slot`, the slot offset one step ahead, x − dt·a; `neighbours`, where the sensed neighbours "
+            "will be relative to the drone, r + dt·(v_j − a), weighted by proximity within 2·d_safe (ours; [] for none)."
+        ),
+    )
     shared_encoder: bool = Field(
         default=True,
         description="One encoder feeds actor and critics, trained by the critic loss (ours; false: separate encoders).",
     )
+
+
+    @model_validator(mode="after")
+    def _lookahead_once(self) -> _OffPolicySpec:
+        if len(set(self.critic_lookahead)) != len(self.critic_lookahead):
+            raise ValueError(f"critic_lookahead {self.critic_lookahead} repeats an entry; give each part once")
+        return self
 
 
 class LdeMaddpgSpec(_OffPolicySpec):

@@ -278,7 +278,10 @@ class Trainer:
 
         self.world = World(self.scenario, self.formation, t.num_envs, device=self.device)
         b, n, a = t.num_envs, self.world.num_agents, self.world.action_dims
-        self.algo = build_algorithm(spec.algorithm, drone, obs_spec, n, self.device, seed=derive_seed(spec.seed, STREAM_INIT))
+        self.algo = build_algorithm(
+            spec.algorithm, drone, obs_spec, n, self.device, seed=derive_seed(spec.seed, STREAM_INIT),
+            dt=self.scenario.episode.dt,
+        )
         self.replay_capacity = replay_capacity or budget_capacity(spec, self.budget, self.world.max_steps)
         self.replay = ReplayBuffer(
             self.replay_capacity,
