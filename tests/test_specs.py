@@ -425,3 +425,10 @@ def test_min_slot_distance_matches_brute_force(points: list[tuple[int, int, int]
 def test_scenario_adapter_kinds() -> None:
     assert scenario_adapter.validate_python({}).kind == "fixed"
     assert scenario_adapter.validate_python({"kind": "random"}).kind == "random"
+
+
+def test_held_out_evaluations_fly_as_many_episodes_as_eval_by_default() -> None:
+    # The eval_episodes description promises it; `best` is then picked on the sample size it is reported on.
+    from ldectl.evaluation.policies import DEFAULT_EPISODES
+
+    assert ExperimentSpec().training.eval_episodes == DEFAULT_EPISODES

@@ -186,7 +186,14 @@ class TrainingSpec(SpecModel):
     )
     noise_decay_steps: int = Field(default=120_000, ge=1, description="Frames over which the noise decays linearly (ours).")
     eval_every: int = Field(default=15_000, ge=1, description="Frames between held-out evaluations (ours).")
-    eval_episodes: int = Field(default=32, ge=1, description="Episodes per held-out evaluation, run as one batch (ours).")
+    eval_episodes: int = Field(
+        default=100,
+        ge=1,
+        description=(
+            "Episodes per held-out evaluation, run as one batch; as many as `ldectl eval` flies by default, so `best` "
+            "is picked as precisely as it is later reported (ours)."
+        ),
+    )
     eval_seed: int = Field(
         default=1_000_000,
         ge=0,
