@@ -432,3 +432,12 @@ def test_held_out_evaluations_fly_as_many_episodes_as_eval_by_default() -> None:
     from ldectl.evaluation.policies import DEFAULT_EPISODES
 
     assert ExperimentSpec().training.eval_episodes == DEFAULT_EPISODES
+
+
+def test_critic_lookahead_parts_are_given_once() -> None:
+    from pydantic import ValidationError
+
+    spec = ExperimentSpec.model_validate({"algorithm": {"kind": "maddpg", "critic_lookahead": ["neighbours"]}})
+    assert spec.algorithm.critic_lookahead == ["neighbours"]
+    with pytest.raises(ValidationError, match="repeats an entry"):
+        ExperimentSpec.model_validate({"algorithm": {"kind": "lde-maddpg", "critic_lookahead": ["slot", "slot"]}})
