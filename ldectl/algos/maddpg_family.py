@@ -58,23 +58,14 @@ in keeping with the role the paper gives it; tune β in the spec.
 from __future__ import annotations
 
 import copy
-from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
 from ldectl.nn.actor import ActionSpace, Actor, Policy
-from ldectl.nn.critics import (
-    LOOKAHEAD_DIMS,
-    NEIGHBOUR_REACH,
-    ConcatCritic,
-    LocalCritic,
-    SetCritic,
-    neighbour_lookahead,
-    slot_lookahead,
-)
-from ldectl.nn.encoders import SLOT_FINE_GAIN, GATEncoder, MLPEncoder
+from ldectl.nn.critics import NEIGHBOUR_REACH, ConcatCritic, LocalCritic, Lookahead, SetCritic
+from ldectl.nn.encoders import GATEncoder, MLPEncoder
 from ldectl.sim.types import SLOT_OFFSET, Observation
 from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec, ShapingSpec
 from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec
@@ -111,17 +102,13 @@ class MaddpgFamily:
         beta: float,
         lam: float,
         max_grad_norm: float | None,
+        position_scale: float,
         action_penalty: float = 0.0,
         shaping: ShapingSpec | None = None,
-        position_scale: float = 1.0,
         target_noise: float = 0.0,
         target_noise_clip: float = 0.0,
         noise_seed: int = 0,
-        lookahead: Sequence[str] = (),
-        dt: float = DEFAULT_DT,
-        fine_gain: float = SLOT_FINE_GAIN,
-        velocity_scale: float = 1.0,
-        neighbour_reach: float = 1.0,
+        lookahead: Lookahead | None = None,
     ) -> None:
         self.kind = kind
         self.gamma, self.tau, self.beta, self.lam = gamma, tau, beta, lam
@@ -129,8 +116,7 @@ class MaddpgFamily:
         self.action_penalty = action_penalty
         self.shaping = shaping if shaping is not None else ShapingSpec(far_gain=0.0, near_gain=0.0)
         self.position_scale = position_scale
-        self.lookahead_parts, self.dt, self.fine_gain = tuple(lookahead), dt, fine_gain
-        self.velocity_scale, self.neighbour_reach = velocity_scale, neighbour_reach
+        self._lookahead = lookahead
         self.target_noise, self.target_noise_clip, self.noise_seed = target_noise, target_noise_clip, noise_seed
         self.policy = policy
         self.shared_encoder = critic_encoder is None
@@ -212,24 +198,9 @@ class MaddpgFamily:
         return batch.rewards + shaping, batch.team_reward + shaping.mean(-1)
 
     def lookahead(self, obs: Observation, actions: torch.Tensor) -> torch.Tensor | None:
-        """The action-dependent critic features of the spec's ``critic_lookahead`` parts, joined in its order
-        (:func:`slot_lookahead`, :func:`neighbour_lookahead`); None without any."""
-        parts = []
-        for part in self.lookahead_parts:
-            if part == "slot":
-                parts.append(
-                    slot_lookahead(
-                        obs.self_features, actions, dt=self.dt, position_scale=self.position_scale, fine_gain=self.fine_gain
-                    )
-                )
-            else:
-                parts.append(
-                    neighbour_lookahead(
-                        obs.neighbours, obs.neighbour_mask, actions, dt=self.dt, position_scale=self.position_scale,
-                        velocity_scale=self.velocity_scale, reach=self.neighbour_reach,
-                    )
-                )
-        return torch.cat(parts, dim=-1) if parts else None
+        """The action-dependent critic features of the spec's ``critic_lookahead`` (:class:`Lookahead`);
+        None without any."""
+        return self._lookahead(obs, actions) if self._lookahead is not None else None
 
     def _target_noise(self, like: torch.Tensor) -> torch.Tensor:
         """Clipped Gaussian noise for the target actions, drawn from (noise seed, update number) so that a
@@ -436,7 +407,12 @@ def build_maddpg_family(
         policy = build_policy(spec, drone, observation)
         critic_encoder = None if spec.shared_encoder else build_encoder(spec, observation)
         dims, scale, hidden = drone.action_dims, drone.v_max, spec.critic_hidden
-        extra = sum(LOOKAHEAD_DIMS[part] for part in spec.critic_lookahead)
+        lookahead = Lookahead(
+            parts=tuple(spec.critic_lookahead), dt=dt, position_scale=observation.position_scale,
+            velocity_scale=observation.velocity_scale, fine_gain=spec.slot_fine_gain,
+            reach=NEIGHBOUR_REACH * drone.safe_distance,
+        )
+        extra = lookahead.dims
         if isinstance(spec, MaddpgSpec) or spec.global_critic == "concat":
             global_critic: nn.Module = ConcatCritic(spec.embed_dim, dims, hidden, scale, num_agents, extra)
         else:
@@ -464,10 +440,6 @@ def build_maddpg_family(
         target_noise_clip=spec.target_noise_clip,
         noise_seed=seed if seed is not None else 0,
         position_scale=observation.position_scale,
-        lookahead=spec.critic_lookahead,
-        dt=dt,
-        fine_gain=spec.slot_fine_gain,
-        velocity_scale=observation.velocity_scale,
-        neighbour_reach=NEIGHBOUR_REACH * drone.safe_distance,
+        lookahead=lookahead if lookahead.parts else None,
     )
     return learner

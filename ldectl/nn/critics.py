@@ -11,12 +11,14 @@ joined to each drone's action.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
+from ldectl.nn.encoders import fine_copy
 from ldectl.nn.mlp import mlp
-from ldectl.sim.types import SLOT_OFFSET
+from ldectl.sim.types import SLOT_OFFSET, Observation
 
 SLOT_LOOKAHEAD_DIM = 4  # fine copy of the next slot offset (3) and its log-distance (1)
 NEIGHBOUR_LOOKAHEAD_DIM = 4  # summed proximity-weighted directions to the neighbours next step (3), the largest proximity (1)
@@ -39,9 +41,7 @@ def slot_lookahead(
     """
     offset = self_features[..., SLOT_OFFSET]
     ahead = offset - _spatial(actions, offset.shape[-1]) * (dt / position_scale)
-    fine = ahead * fine_gain
-    fine = fine / fine.norm(dim=-1, keepdim=True).clamp_min(1.0)
-    return torch.cat([fine, torch.log1p(ahead.norm(dim=-1, keepdim=True))], dim=-1)
+    return torch.cat([fine_copy(ahead, fine_gain), torch.log1p(ahead.norm(dim=-1, keepdim=True))], dim=-1)
 
 
 def neighbour_lookahead(
@@ -74,6 +74,41 @@ def neighbour_lookahead(
     pulled = (proximity * direction).sum(-2)
     closest = proximity.amax(-2) if proximity.shape[-2] > 0 else proximity.sum(-2)
     return torch.cat([pulled, closest], dim=-1)
+
+
+@dataclass(frozen=True)
+class Lookahead:
+    """The lookahead parts a learner's critics read (``critic_lookahead``) and the scales they need.
+
+    ``dt`` is the scenario's time step, ``position_scale`` and ``velocity_scale`` the observation's,
+    ``fine_gain`` the encoder's slot fine gain, ``reach`` the neighbour reach in metres.
+    ``lookahead(obs, actions)`` gives the parts joined in ``parts`` order, (B, N, dims), or None without parts.
+    """
+
+    parts: tuple[str, ...]
+    dt: float
+    position_scale: float
+    velocity_scale: float
+    fine_gain: float
+    reach: float
+
+    @property
+    def dims(self) -> int:
+        return sum(LOOKAHEAD_DIMS[part] for part in self.parts)
+
+    def __call__(self, obs: Observation, actions: torch.Tensor) -> torch.Tensor | None:
+        if not self.parts:
+            return None
+        features = {
+            "slot": lambda: slot_lookahead(
+                obs.self_features, actions, dt=self.dt, position_scale=self.position_scale, fine_gain=self.fine_gain
+            ),
+            "neighbours": lambda: neighbour_lookahead(
+                obs.neighbours, obs.neighbour_mask, actions, dt=self.dt, position_scale=self.position_scale,
+                velocity_scale=self.velocity_scale, reach=self.reach,
+            ),
+        }
+        return torch.cat([features[part]() for part in self.parts], dim=-1)
 
 
 def _spatial(actions: torch.Tensor, dims: int) -> torch.Tensor:

@@ -57,10 +57,15 @@ def compress_self_features(
         norm = offset.norm(dim=-1, keepdim=True)
         parts += [offset / norm.clamp_min(1.0), torch.log1p(norm)]
         if offset is slot:
-            fine = offset * fine_gain
-            parts.append(fine / fine.norm(dim=-1, keepdim=True).clamp_min(1.0))
+            parts.append(fine_copy(offset, fine_gain))
     parts.append(position)
     return torch.cat(parts, dim=-1)
+
+
+def fine_copy(offset: torch.Tensor, gain: float) -> torch.Tensor:
+    """g·x / max(1, ‖g·x‖) over the last axis: exact within 1/g of zero, a unit direction beyond."""
+    fine = offset * gain
+    return fine / fine.norm(dim=-1, keepdim=True).clamp_min(1.0)
 
 
 def _masked(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
