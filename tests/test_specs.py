@@ -441,3 +441,12 @@ def test_critic_lookahead_parts_are_given_once() -> None:
     assert spec.algorithm.critic_lookahead == ["neighbours"]
     with pytest.raises(ValidationError, match="repeats an entry"):
         ExperimentSpec.model_validate({"algorithm": {"kind": "lde-maddpg", "critic_lookahead": ["slot", "slot"]}})
+
+
+def test_gat_maddpg_has_no_local_reward_choice() -> None:
+    # No local critic: the replay keeps SPEC §7's r_i, and `own` is refused rather than silently unused.
+    from pydantic import ValidationError
+
+    assert ExperimentSpec.model_validate({"algorithm": {"kind": "gat-maddpg"}}).algorithm.local_reward == "shared"
+    with pytest.raises(ValidationError):
+        ExperimentSpec.model_validate({"algorithm": {"kind": "gat-maddpg", "local_reward": "own"}})

@@ -101,7 +101,6 @@ class _OffPolicySpec(SpecModel):
         description="One encoder feeds actor and critics, trained by the critic loss (ours; false: separate encoders).",
     )
 
-
     @model_validator(mode="after")
     def _lookahead_once(self) -> _OffPolicySpec:
         if len(set(self.critic_lookahead)) != len(self.critic_lookahead):
@@ -133,6 +132,9 @@ class GatMaddpgSpec(LdeMaddpgSpec):
     kind: Literal["gat-maddpg"] = "gat-maddpg"  # type: ignore[assignment]
     beta: float = Field(default=0.0, ge=0.0, le=0.0, description="No local critic: β is 0.")
     lam: float = Field(default=0.0, ge=0.0, le=0.0, description="No local critic: λ is 0.")
+    local_reward: Literal["shared"] = Field(  # type: ignore[assignment]
+        default="shared", description="No local critic: the replay keeps SPEC §7's r_i."
+    )
 
 
 class MaddpgSpec(_OffPolicySpec):

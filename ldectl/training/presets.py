@@ -85,15 +85,15 @@ def resolve_experiment(config: Path | None, overrides: TrainOverrides) -> Experi
 
 def _switch_kind(data: dict[str, object], kind: str) -> dict[str, object]:
     """The algorithm fields to keep when ``--algo`` changes the kind: the shared
-    hyperparameters (and the GAT's shape between GAT kinds); β and λ are the
-    kind's own (GAT-MADDPG fixes them at 0), so they restart from its defaults."""
+    hyperparameters (and the GAT's shape between GAT kinds); β, λ and the local reward belong to the local
+    critic, which GAT-MADDPG lacks (it fixes them), so they restart from the new kind's defaults."""
     from ldectl.specs.experiment import GatMaddpgSpec, LdeMaddpgSpec, MaddpgSpec
 
     models = {"lde-maddpg": LdeMaddpgSpec, "gat-maddpg": GatMaddpgSpec, "maddpg": MaddpgSpec}
     target = models.get(kind)
     if target is None:
         return {"kind": kind}
-    keep = set(target.model_fields) - {"kind", "beta", "lam"}
+    keep = set(target.model_fields) - {"kind", "beta", "lam", "local_reward"}
     return {"kind": kind, **{k: v for k, v in data.items() if k in keep}}
 
 
