@@ -21,7 +21,7 @@ import torch
 
 from ldectl.sim.world import World
 from ldectl.specs.experiment import ExperimentSpec
-from ldectl.training.trainer import Trainer
+from ldectl.training.offpolicy import OffPolicyTrainer as Trainer
 
 QUANTILES = torch.tensor([0.1, 0.5, 0.9])
 

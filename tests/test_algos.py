@@ -8,16 +8,19 @@ import pytest
 import torch
 from pydantic import TypeAdapter
 
+from ldectl.algos.learner import Batch
 from ldectl.algos.maddpg_family import MaddpgFamily, build_policy
 from ldectl.algos.registry import ALGORITHMS, build_algorithm
 from ldectl.sim.types import Observation
 from ldectl.specs.experiment import AlgorithmSpec
-from ldectl.specs.scenario import DroneSpec, ObservationSpec
-from ldectl.training.replay import Batch, ReplayBuffer
+from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec
+from ldectl.store.checkpoint import join_state, split_state
+from ldectl.training.replay import ReplayBuffer
 
 N, K, M = 4, 3, 2
 SMALL = {"embed_dim": 16, "actor_hidden": [32, 32], "critic_hidden": [32, 32]}
 DRONE = DroneSpec()
+DT = EpisodeSpec().dt
 OBSERVATION = ObservationSpec(max_neighbours=K, max_obstacles=M)
 
 
@@ -32,7 +35,7 @@ def small_spec(kind: str, **overrides: object) -> AlgorithmSpec:
 
 
 def learner(kind: str, seed: int = 0, **overrides: object) -> MaddpgFamily:
-    return build_algorithm(small_spec(kind, **overrides), DRONE, OBSERVATION, N, "cpu", seed=seed)
+    return build_algorithm(small_spec(kind, **overrides), DRONE, OBSERVATION, N, "cpu", seed=seed, dt=DT)
 
 
 def random_obs(b: int, seed: int, n: int = N) -> Observation:
@@ -188,39 +191,45 @@ def test_critic_regresses_a_known_reward(kind: str) -> None:
     assert sum(losses[-5:]) / 5 < 0.5 * constant_guess < losses[0], [round(v / constant_guess, 3) for v in losses[::10]]
 
 
+def stored(state: dict) -> dict:
+    """``state`` after the trip through a checkpoint: named tensors plus a JSON skeleton, and back."""
+    tensors, skeleton = split_state(state, "algo")
+    return join_state(tensors, skeleton)
+
+
 def test_state_round_trip_gives_a_bit_identical_next_update() -> None:
     original = learner("lde-maddpg", seed=0)
     for seed in range(2):
         original.update(random_batch(seed=seed))
     restored = learner("lde-maddpg", seed=7)
-    restored.load_state_tensors(original.state_tensors())
+    restored.load_state_dict(stored(original.state_dict()))
     assert restored.updates == 2
     batch = random_batch(seed=5)
     assert original.update(batch) == restored.update(batch)
-    a, b = original.state_tensors(), restored.state_tensors()
+    a, b = split_state(original.state_dict(), "algo")[0], split_state(restored.state_dict(), "algo")[0]
     assert a.keys() == b.keys()
-    assert any(key.startswith("optimizers/critic/") for key in a)
+    assert any(key.startswith("algo/optimizers/critic/state/") for key in a)
     for key in a:
         assert torch.equal(a[key], b[key]), key
 
 
-def test_state_tensors_are_copies_and_foreign_keys_are_refused() -> None:
+def test_state_is_a_copy_and_another_learners_state_is_refused() -> None:
     algo = learner("gat-maddpg")
     algo.update(random_batch())
-    state = algo.state_tensors()
+    state = split_state(algo.state_dict(), "algo")[0]
     snapshot = {k: v.clone() for k, v in state.items()}
     algo.update(random_batch(seed=1))
     assert all(torch.equal(state[k], snapshot[k]) for k in state)
-    with pytest.raises(ValueError, match="does not belong"):
-        algo.load_state_tensors(learner("lde-maddpg").state_tensors())
+    with pytest.raises(ValueError, match="a gat-maddpg learner has"):
+        algo.load_state_dict(stored(learner("lde-maddpg").state_dict()))
 
 
 def test_policy_state_restores_the_policy_for_evaluation() -> None:
     spec = small_spec("lde-maddpg")
-    algo = build_algorithm(spec, DRONE, OBSERVATION, N, "cpu", seed=0)
+    algo = build_algorithm(spec, DRONE, OBSERVATION, N, "cpu", seed=0, dt=DT)
     algo.update(random_batch())
     policy = build_policy(spec, DRONE, OBSERVATION)
-    policy.load_state_dict(algo.policy_state())
+    policy.load_state_dict(algo.policy.state_dict())
     obs = random_obs(3, seed=9, n=11)  # another swarm size
     with torch.no_grad():
         assert torch.equal(policy(obs), algo.policy(obs))

@@ -180,3 +180,22 @@ def test_sigterm_writes_a_checkpoint_marks_the_run_interrupted_and_exits_130(tmp
     run = Registry(registry).get(payload["run_id"])
     assert payload["status"] == run.manifest["status"] == "interrupted"
     assert run.resolve_checkpoint("last").name == f"step_{payload['frames']}.h5"
+
+
+def test_a_relative_scenario_path_is_read_beside_the_experiment_file(tmp_path, monkeypatch):
+    """`train --config sub/exp.yaml` from another folder trains the scenario file next to exp.yaml."""
+    sub = tmp_path / "project" / "sub"
+    sub.mkdir(parents=True)
+    scenario = {**TINY["scenario"], "name": "beside-the-config", "goal": [6.0, 7.0, 3.0]}
+    (sub / "my-scenario.yaml").write_text(json.dumps(scenario))
+    (sub / "exp.yaml").write_text(json.dumps({**TINY, "scenario": "my-scenario.yaml"}))
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "my-scenario.yaml").write_text(json.dumps({**scenario, "name": "the-wrong-one"}))
+    monkeypatch.chdir(elsewhere)
+    result = invoke("train", "--config", "../project/sub/exp.yaml", "--registry", str(tmp_path / "reg"), "--json")
+    assert result.exit_code == 0, result.output
+    run = Registry(tmp_path / "reg").get(json.loads(result.stdout)["run_id"])
+    stored = run.spec_text()
+    assert "beside-the-config" in stored and "the-wrong-one" not in stored
+    assert "[6.0, 7.0, 3.0]" in stored

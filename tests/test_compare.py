@@ -385,7 +385,7 @@ obstacles:
 def trained_registry(tmp_path_factory) -> tuple[Registry, Path]:
     """A run trained for one step on a 2-second S1 with five drones: a real checkpoint in seconds."""
     from ldectl.specs.experiment import BudgetSpec, TrainingSpec
-    from ldectl.training.trainer import train
+    from ldectl.training.run import train
 
     folder = tmp_path_factory.mktemp("trained")
     scenario = folder / "s1-short.yaml"

@@ -21,14 +21,12 @@ from torch import nn
 from ldectl.errors import CheckpointError, RunNotFoundError, UsageError
 from ldectl.store import checkpoint as checkpoint_module
 from ldectl.store.checkpoint import (
-    flatten_state,
+    join_state,
     load_checkpoint,
-    optimizer_state_from,
-    optimizer_state_tensors,
     restore_rng_state,
     rng_state_tensors,
     save_checkpoint,
-    unflatten_state,
+    split_state,
 )
 from ldectl.store.registry import RUN_ID_RE, Registry, Run
 
@@ -126,21 +124,22 @@ def test_adam_resume_is_bit_exact(tmp_path: Path) -> None:
     _train_step(model, optimizer, x, y)
     _train_step(model, optimizer, x, y)
 
-    optimizer_tensors, optimizer_blob = optimizer_state_tensors(optimizer.state_dict())
+    model_tensors, model_blob = split_state(model.state_dict(), "model")
+    optimizer_tensors, optimizer_blob = split_state(optimizer.state_dict(), "optimizer")
     path = tmp_path / "step_2.h5"
     save_checkpoint(
         path,
-        tensors={**flatten_state("model", model.state_dict()), **optimizer_tensors},
+        tensors={**model_tensors, **optimizer_tensors},
         attrs={"step": 2},
         spec_text="",
-        json_blobs={"optimizer": optimizer_blob},
+        json_blobs={"model": model_blob, "optimizer": optimizer_blob},
     )
 
     loaded = load_checkpoint(path)
     resumed = nn.Linear(4, 3)
-    resumed.load_state_dict(unflatten_state("model", loaded.tensors))
+    resumed.load_state_dict(join_state(loaded.tensors, loaded.json_blobs["model"]))
     resumed_optimizer = torch.optim.Adam(resumed.parameters(), lr=0.5)
-    resumed_optimizer.load_state_dict(optimizer_state_from(loaded.tensors, loaded.json_blobs["optimizer"]))
+    resumed_optimizer.load_state_dict(join_state(loaded.tensors, loaded.json_blobs["optimizer"]))
     assert resumed_optimizer.param_groups[0]["lr"] == 1e-2
     assert tuple(resumed_optimizer.param_groups[0]["betas"]) == (0.8, 0.95)
 

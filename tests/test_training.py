@@ -15,14 +15,16 @@ import sys
 import pytest
 import torch
 
+from ldectl.evaluation.policies import load_policy
 from ldectl.evaluation.runner import evaluate
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
+from ldectl.specs.resolve import TrainOverrides, resolve_experiment
 from ldectl.specs.scenario import DroneSpec
 from ldectl.store.checkpoint import load_checkpoint
 from ldectl.store.registry import Registry
 from ldectl.training.exploration import NoiseSchedule, uniform_actions
-from ldectl.training.presets import TrainOverrides, resolve_experiment
-from ldectl.training.trainer import Trainer, load_policy, train
+from ldectl.training.offpolicy import OffPolicyTrainer as Trainer
+from ldectl.training.run import train
 
 TINY_SCENARIO = {
     "name": "tiny",
@@ -90,7 +92,7 @@ def test_flags_override_the_config_and_preset_paper_is_table_2(tmp_path):
     config = tmp_path / "exp.yaml"
     config.write_text("scenario: s1\nseed: 4\nbudget: {steps: 1000}\n")
     spec = resolve_experiment(config, TrainOverrides(seed=9, algo="maddpg", preset="paper"))
-    assert (spec.scenario, spec.seed, spec.algorithm.kind) == ("s1", 9, "maddpg")
+    assert (spec.scenario.name, spec.seed, spec.algorithm.kind) == ("s1", 9, "maddpg")
     a = spec.algorithm
     assert (a.batch_size, a.gamma, a.tau, a.lr_actor, a.lr_critic, a.buffer_size) == (512, 0.95, 0.01, 1e-4, 1e-3, 1_000_000)
     assert spec.budget == BudgetSpec(episodes=200)

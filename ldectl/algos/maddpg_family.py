@@ -58,22 +58,22 @@ in keeping with the role the paper gives it; tune β in the spec.
 from __future__ import annotations
 
 import copy
-from typing import TYPE_CHECKING
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
 
+from ldectl.algos.learner import Batch
 from ldectl.nn.actor import ActionSpace, Actor, Policy
 from ldectl.nn.critics import NEIGHBOUR_REACH, ConcatCritic, LocalCritic, Lookahead, SetCritic
 from ldectl.nn.encoders import GATEncoder, MLPEncoder
 from ldectl.sim.types import SLOT_OFFSET, Observation
 from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec, ShapingSpec
-from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec
-
-DEFAULT_DT = EpisodeSpec.model_fields["dt"].default
+from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
 if TYPE_CHECKING:
-    from ldectl.training.replay import Batch
+    from ldectl.sim.world import StepResult
 
 MaddpgFamilySpec = LdeMaddpgSpec | MaddpgSpec  # GatMaddpgSpec is an LdeMaddpgSpec
 
@@ -109,8 +109,10 @@ class MaddpgFamily:
         target_noise_clip: float = 0.0,
         noise_seed: int = 0,
         lookahead: Lookahead | None = None,
+        own_credit: bool = False,
     ) -> None:
         self.kind = kind
+        self.own_credit = own_credit
         self.gamma, self.tau, self.beta, self.lam = gamma, tau, beta, lam
         self.max_grad_norm = max_grad_norm
         self.action_penalty = action_penalty
@@ -304,58 +306,46 @@ class MaddpgFamily:
 
     # ------------------------------------------------------------------ state
 
-    def policy_state(self) -> dict[str, torch.Tensor]:
-        """The online policy's state dict (encoder + actor): all an evaluation needs."""
-        return {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+    def rewards_for(self, step: StepResult) -> torch.Tensor:
+        """The r_i (B, N) the replay keeps: each drone's own share of the global term with
+        ``local_reward: own`` (its credit reward), else the task's reward with the shared 1/N mean."""
+        return step.credit_reward if self.own_credit else step.reward
 
-    def state_tensors(self) -> dict[str, torch.Tensor]:
-        """Everything an exact resume needs, as flat named tensors (copies).
+    def state_dict(self) -> dict[str, Any]:
+        """Everything an exact resume needs, as one nested mapping (copies).
 
-        Keys: ``modules/<module>/<state-dict key>``,
-        ``optimizers/<optimizer>/<parameter index>/<state field>`` (Adam's
-        ``step``, ``exp_avg``, ``exp_avg_sq``; absent before the first
-        update), ``counters/updates`` and ``counters/noise_seed`` (the seed of
-        the target-smoothing noise). Optimiser hyperparameters are not
-        stored: they come from the spec.
+        ``modules``: every network's state dict, targets included;
+        ``optimizers``: each Adam's state dict (moments and step counts);
+        ``updates`` and ``noise_seed`` (the seed of the target-smoothing noise).
         """
-        state: dict[str, torch.Tensor] = {}
-        for name, module in self.modules().items():
-            for key, value in module.state_dict().items():
-                state[f"modules/{name}/{key}"] = value.detach().clone()
-        for name, optimizer in self.optimizers().items():
-            for index, fields in optimizer.state_dict()["state"].items():
-                for field, value in fields.items():
-                    state[f"optimizers/{name}/{index}/{field}"] = torch.as_tensor(value).detach().clone()
-        state["counters/updates"] = torch.tensor(self.updates, dtype=torch.int64)
-        state["counters/noise_seed"] = torch.tensor(self.noise_seed, dtype=torch.int64)
-        return state
+        return {
+            "modules": {name: _copied(module.state_dict()) for name, module in self.modules().items()},
+            "optimizers": {name: copy.deepcopy(optimizer.state_dict()) for name, optimizer in self.optimizers().items()},
+            "updates": self.updates,
+            "noise_seed": self.noise_seed,
+        }
 
-    def load_state_tensors(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore what :meth:`state_tensors` returned (from this kind of learner, with the same spec)."""
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned (from this kind of learner, with the same spec)."""
         modules, optimizers = self.modules(), self.optimizers()
-        module_states: dict[str, dict[str, torch.Tensor]] = {name: {} for name in modules}
-        optimizer_states: dict[str, dict[int, dict[str, torch.Tensor]]] = {name: {} for name in optimizers}
-        for key, value in state.items():
-            section, _, rest = key.partition("/")
-            owner, _, item = rest.partition("/")
-            if section == "modules" and owner in modules:
-                module_states[owner][item] = value
-            elif section == "optimizers" and owner in optimizers and item.count("/") == 1:
-                index, field = item.split("/")
-                optimizer_states[owner].setdefault(int(index), {})[field] = value.detach().clone()
-            elif key not in ("counters/updates", "counters/noise_seed"):
-                raise ValueError(f"state key {key!r} does not belong to a {self.kind} learner")
+        if set(state.get("modules", {})) != set(modules) or set(state.get("optimizers", {})) != set(optimizers):
+            raise ValueError(
+                f"state holds networks {sorted(state.get('modules', {}))} and optimisers {sorted(state.get('optimizers', {}))}; "
+                f"a {self.kind} learner has {sorted(modules)} and {sorted(optimizers)}"
+            )
         for name, module in modules.items():
             try:
-                module.load_state_dict(module_states[name], strict=True)
+                module.load_state_dict(state["modules"][name], strict=True)
             except RuntimeError as exc:
                 raise ValueError(f"state of {name} does not fit this {self.kind} learner: {exc}") from exc
         for name, optimizer in optimizers.items():
-            groups = optimizer.state_dict()["param_groups"]
-            optimizer.load_state_dict({"state": optimizer_states[name], "param_groups": groups})
-        self.updates = int(state["counters/updates"]) if "counters/updates" in state else 0
-        if "counters/noise_seed" in state:
-            self.noise_seed = int(state["counters/noise_seed"])
+            optimizer.load_state_dict(state["optimizers"][name])
+        self.updates = int(state.get("updates", 0))
+        self.noise_seed = int(state.get("noise_seed", self.noise_seed))
+
+
+def _copied(tensors: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {key: value.detach().clone() for key, value in tensors.items()}
 
 
 # ---------------------------------------------------------------------- building
@@ -390,7 +380,7 @@ def build_maddpg_family(
     device: torch.device | str = "cpu",
     *,
     seed: int | None = None,
-    dt: float = DEFAULT_DT,
+    dt: float,
 ) -> MaddpgFamily:
     """The learner for ``spec.kind``; ``num_agents`` matters only for the concat critic, ``dt`` (the
     scenario's time step) only for the critics' lookahead features.
@@ -441,5 +431,6 @@ def build_maddpg_family(
         noise_seed=seed if seed is not None else 0,
         position_scale=observation.position_scale,
         lookahead=lookahead if lookahead.parts else None,
+        own_credit=isinstance(spec, LdeMaddpgSpec) and spec.local_reward == "own",
     )
     return learner

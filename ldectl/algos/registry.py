@@ -1,11 +1,16 @@
 """Name → builder dicts for everything that can fly a swarm.
 
-Keys are the strings used in specs (``algorithm.kind``) and on the command line.
+Keys are the strings used in specs (``algorithm.kind``) and on the command
+line; the learner names come from :data:`ldectl.specs.experiment.ALGORITHM_SPECS`,
+their one home, and every one of them has an entry here.
 
-- ``ALGORITHMS``: learners, each built by
-  ``builder(algo_spec, drone_spec, observation_spec, num_agents, device, *, seed=None, dt=...)``.
-- ``CONTROLLERS``: non-learning controllers (``straight``, ``apf``, later
-  ``cbf``), each built by ``factory(scenario) -> policy``; the dict lives in
+- ``ALGORITHMS``: learners (:class:`~ldectl.algos.learner.Learner`), each an
+  :class:`AlgorithmEntry` of a learner builder
+  ``build(algo_spec, drone_spec, observation_spec, num_agents, device, *, seed, dt)``
+  and a policy builder ``build_policy(algo_spec, drone_spec, observation_spec, device)``
+  (the network an evaluation restores from a checkpoint).
+- ``CONTROLLERS``: non-learning controllers (``straight``, ``apf``), each built
+  by ``factory(scenario) -> policy``; the dict lives in
   :mod:`ldectl.algos.controllers` and is re-exported here so both kinds of
   name resolve from one module.
 """
@@ -13,37 +18,72 @@ Keys are the strings used in specs (``algorithm.kind``) and on the command line.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import torch
+from pydantic import BaseModel
+from torch import nn
 
 from ldectl.algos.controllers import CONTROLLERS
-from ldectl.algos.maddpg_family import DEFAULT_DT, MaddpgFamily, MaddpgFamilySpec, build_maddpg_family
+from ldectl.algos.learner import Learner
+from ldectl.algos.maddpg_family import build_maddpg_family, build_policy
+from ldectl.specs.experiment import ALGORITHM_NAMES
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
-AlgorithmBuilder = Callable[..., MaddpgFamily]
 
-ALGORITHMS: dict[str, AlgorithmBuilder] = {
-    "lde-maddpg": build_maddpg_family,
-    "gat-maddpg": build_maddpg_family,
-    "maddpg": build_maddpg_family,
+@dataclass(frozen=True)
+class AlgorithmEntry:
+    """How to build one learner, the policy its checkpoints restore, and which training loop collects for it."""
+
+    build: Callable[..., Learner]
+    build_policy: Callable[..., nn.Module]
+    loop: str  # a key of ldectl.training.run.LOOPS
+
+
+_MADDPG_FAMILY = AlgorithmEntry(build=build_maddpg_family, build_policy=build_policy, loop="off-policy")
+
+ALGORITHMS: dict[str, AlgorithmEntry] = {
+    "lde-maddpg": _MADDPG_FAMILY,
+    "gat-maddpg": _MADDPG_FAMILY,
+    "maddpg": _MADDPG_FAMILY,
 }
+if set(ALGORITHMS) != set(ALGORITHM_NAMES):  # pragma: no cover - a learner added to one list only
+    raise ImportError(f"learners {sorted(ALGORITHMS)} and algorithm specs {sorted(ALGORITHM_NAMES)} differ")
 
-__all__ = ["ALGORITHMS", "CONTROLLERS", "AlgorithmBuilder", "build_algorithm"]
+__all__ = ["ALGORITHMS", "CONTROLLERS", "AlgorithmEntry", "algorithm_entry", "build_algorithm", "build_algorithm_policy"]
+
+
+def algorithm_entry(kind: str) -> AlgorithmEntry:
+    """The registry entry of learner ``kind``; ValueError naming the known ones otherwise."""
+    return _entry(kind)
+
+
+def _entry(kind: str) -> AlgorithmEntry:
+    try:
+        return ALGORITHMS[kind]
+    except KeyError:
+        raise ValueError(f"unknown algorithm {kind!r}; known: {', '.join(ALGORITHM_NAMES)}") from None
 
 
 def build_algorithm(
-    algo_spec: MaddpgFamilySpec,
+    algo_spec: BaseModel,
     drone_spec: DroneSpec,
     obs_spec: ObservationSpec,
     num_agents: int,
     device: torch.device | str = "cpu",
     *,
     seed: int | None = None,
-    dt: float = DEFAULT_DT,
-) -> MaddpgFamily:
+    dt: float,
+) -> Learner:
     """Build the learner named by ``algo_spec.kind``; ``dt`` is the scenario's time step."""
-    try:
-        builder = ALGORITHMS[algo_spec.kind]
-    except KeyError:
-        raise ValueError(f"unknown algorithm {algo_spec.kind!r}; known: {', '.join(sorted(ALGORITHMS))}") from None
-    return builder(algo_spec, drone_spec, obs_spec, num_agents, device, seed=seed, dt=dt)
+    kind: Any = getattr(algo_spec, "kind", None)
+    return _entry(kind).build(algo_spec, drone_spec, obs_spec, num_agents, device, seed=seed, dt=dt)
+
+
+def build_algorithm_policy(
+    algo_spec: BaseModel, drone_spec: DroneSpec, obs_spec: ObservationSpec, device: torch.device | str = "cpu"
+) -> nn.Module:
+    """A fresh policy of the shape ``algo_spec`` trains, to load a checkpoint's ``policy`` state into."""
+    kind: Any = getattr(algo_spec, "kind", None)
+    return _entry(kind).build_policy(algo_spec, drone_spec, obs_spec, device)

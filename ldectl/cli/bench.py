@@ -26,8 +26,8 @@ def bench_env_command(
     json_output: JsonOption = False,
 ) -> None:
     """Time full World.step calls (dynamics, obstacles, observation, reward, metrics) with random actions."""
-    from ldectl.envs.building import resolve_device
     from ldectl.sim.bench import bench_env
+    from ldectl.sim.device import resolve_device
 
     with errors_to_exit(ctx):
         figures = bench_env(envs, agents, steps, resolve_device(device), scenario)

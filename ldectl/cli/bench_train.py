@@ -26,8 +26,8 @@ def bench_train_command(
     json_output: JsonOption = False,
 ) -> None:
     """Time the training loop at the spec's update ratio and at --updates/--per-frames, and one update."""
+    from ldectl.specs.resolve import TrainOverrides, resolve_experiment
     from ldectl.training.bench import bench_train
-    from ldectl.training.presets import TrainOverrides, resolve_experiment
 
     with errors_to_exit(ctx):
         spec = resolve_experiment(config, TrainOverrides(algo=algo))

@@ -92,9 +92,9 @@ def train_command(
     """Train a policy; with no arguments, LDE-MADDPG on s7 with diamond-9."""
     from ldectl.errors import UsageError
     from ldectl.specs.experiment import BudgetSpec
+    from ldectl.specs.resolve import TrainOverrides, resolve_experiment
     from ldectl.store.registry import Registry
-    from ldectl.training.presets import TrainOverrides, resolve_experiment
-    from ldectl.training.trainer import train
+    from ldectl.training.run import train
 
     app_state = state(ctx)
     with errors_to_exit(ctx):

@@ -18,9 +18,10 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium
 
-from ldectl.envs.building import apply_overrides, resolve_device, resolve_specs
 from ldectl.envs.swarm_env import SwarmEnv
 from ldectl.envs.vector import SwarmVectorEnv
+from ldectl.sim.device import resolve_device
+from ldectl.specs.resolve import apply_overrides, resolve_pair
 
 if TYPE_CHECKING:
     from ldectl.envs.parallel import SwarmParallelEnv
@@ -50,5 +51,5 @@ __all__ = [
     "apply_overrides",
     "parallel_env",
     "resolve_device",
-    "resolve_specs",
+    "resolve_pair",
 ]

@@ -19,9 +19,10 @@ from pettingzoo import ParallelEnv
 from pydantic import BaseModel
 
 from ldectl.envs import spaces as sw_spaces
-from ldectl.envs.building import resolve_device, resolve_specs
 from ldectl.envs.swarm_env import SEED_LIMIT, metrics_to_numpy, world_info
 from ldectl.sim import World
+from ldectl.sim.device import resolve_device
+from ldectl.specs.resolve import resolve_pair
 
 
 class SwarmParallelEnv(ParallelEnv):
@@ -42,7 +43,7 @@ class SwarmParallelEnv(ParallelEnv):
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r} is not supported; SwarmParallelEnv has no renderer")
         self.render_mode = None
-        self.scenario, self.formation = resolve_specs(scenario, formation, {**(overrides or {}), **fields})
+        self.scenario, self.formation = resolve_pair(scenario, formation, {**(overrides or {}), **fields})
         self.world = World(self.scenario, self.formation, 1, device=resolve_device(device))
         first = self.world.reset(torch.tensor([0]))
         n = self.world.num_agents

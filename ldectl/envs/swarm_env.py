@@ -20,8 +20,9 @@ import torch
 from pydantic import BaseModel
 
 from ldectl.envs import spaces as sw_spaces
-from ldectl.envs.building import resolve_device, resolve_specs
 from ldectl.sim import World
+from ldectl.sim.device import resolve_device
+from ldectl.specs.resolve import resolve_pair
 
 SEED_LIMIT = 2**31 - 1
 
@@ -83,7 +84,7 @@ class SwarmEnv(gym.Env):
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"render_mode {render_mode!r} is not supported; SwarmEnv has no renderer")
-        self.scenario, self.formation = resolve_specs(scenario, formation, {**(overrides or {}), **fields})
+        self.scenario, self.formation = resolve_pair(scenario, formation, {**(overrides or {}), **fields})
         self.world = World(self.scenario, self.formation, 1, device=resolve_device(device))
         spec = self.scenario
         first = self.world.reset(torch.tensor([0]))

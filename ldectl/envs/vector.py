@@ -22,9 +22,10 @@ from gymnasium.vector.utils import batch_space
 from pydantic import BaseModel
 
 from ldectl.envs import spaces as sw_spaces
-from ldectl.envs.building import resolve_device, resolve_specs
 from ldectl.envs.swarm_env import SEED_LIMIT, metrics_to_numpy, world_info
 from ldectl.sim import World
+from ldectl.sim.device import resolve_device
+from ldectl.specs.resolve import resolve_pair
 
 
 class SwarmVectorEnv(VectorEnv):
@@ -54,7 +55,7 @@ class SwarmVectorEnv(VectorEnv):
             raise ValueError(f"render_mode {render_mode!r} is not supported; SwarmVectorEnv has no renderer")
         if num_envs < 1:
             raise ValueError(f"num_envs {num_envs} must be at least 1")
-        self.scenario, self.formation = resolve_specs(scenario, formation, {**(overrides or {}), **fields})
+        self.scenario, self.formation = resolve_pair(scenario, formation, {**(overrides or {}), **fields})
         self.world = World(self.scenario, self.formation, num_envs, device=resolve_device(device))
         self.num_envs = num_envs
         first = self.world.reset(torch.arange(num_envs))

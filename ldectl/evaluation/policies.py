@@ -1,9 +1,9 @@
 """Turning what the user names on ``ldectl eval`` into a policy and an evaluation.
 
-``resolve_policy`` is the one place that knows where policies come from: for now
-the classical controllers of ``algos.controllers``; trained runs of the registry
-plug in here later (a run id or label resolves to the run's restored actor).
-``evaluate_named`` settles the command line's options (``--scenario`` versus
+``resolve_policy`` is the one place that knows where policies come from: the
+classical controllers of ``algos.controllers``, or a run of the registry (an
+id or label), whose checkpoint holds the trained policy and the spec that
+rebuilds it (:func:`load_policy`). ``evaluate_named`` settles the command line's options (``--scenario`` versus
 ``--random``, defaults taken from the experiment spec, so ``eval`` flies what
 ``train`` trains on) and calls :func:`~ldectl.evaluation.runner.evaluate`.
 """
@@ -12,14 +12,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import torch
 from pydantic import BaseModel
+from torch import nn
 
-from ldectl.errors import UsageError
+from ldectl.algos.controllers import CONTROLLERS
+from ldectl.algos.registry import build_algorithm_policy
+from ldectl.errors import CheckpointError, RunNotFoundError, SpecError, UsageError
+from ldectl.evaluation.records import record_run_eval
 from ldectl.evaluation.runner import EvalResult, Policy, ProgressCallback, evaluate
+from ldectl.sim import World
+from ldectl.sim.device import resolve_device
+from ldectl.sim.types import Observation
 from ldectl.specs import ExperimentSpec, load_scenario
+from ldectl.specs.resolve import spec_from_text
+from ldectl.store.checkpoint import TRAINING_CHECKPOINT, Checkpoint, join_state, load_checkpoint
+from ldectl.store.registry import Registry, Run
 
 DEFAULT_SCENARIO: str = ExperimentSpec.model_fields["scenario"].default
 DEFAULT_FORMATION: str = ExperimentSpec.model_fields["formation"].default
@@ -34,19 +43,13 @@ class ResolvedPolicy:
     policy: Policy
     label: str
     run_id: str | None = None
-    run: Any = None  # the registry Run a trained policy comes from
-    experiment: Any = None  # that run's ExperimentSpec (its scenario and formation are eval's defaults)
+    run: Run | None = None  # the registry Run a trained policy comes from
+    experiment: ExperimentSpec | None = None  # that run's spec (its scenario and formation are eval's defaults)
 
 
 def controller_names() -> list[str]:
     """Names of the classical controllers, sorted."""
-    return sorted(_controllers())
-
-
-def _controllers() -> dict[str, Any]:
-    from ldectl.algos.controllers import CONTROLLERS
-
-    return CONTROLLERS
+    return sorted(CONTROLLERS)
 
 
 def resolve_policy(
@@ -65,14 +68,10 @@ def resolve_policy(
         RunNotFoundError: nothing of that name exists.
         CheckpointError: the run's checkpoint is missing or damaged.
     """
-    controllers = _controllers()
-    if name in controllers:
-        return ResolvedPolicy(policy=controllers[name](scenario), label=name)
-    from ldectl.envs.building import resolve_device
-    from ldectl.training.trainer import resolve_run_policy
-
+    if name in CONTROLLERS:
+        return ResolvedPolicy(policy=CONTROLLERS[name](scenario), label=name)
     policy, experiment, run = resolve_run_policy(
-        name, registry=registry, checkpoint=checkpoint, device=resolve_device(device), controllers=sorted(controllers)
+        name, registry=registry, checkpoint=checkpoint, device=resolve_device(device), controllers=controller_names()
     )
     label = run.manifest.get("name") or experiment.algorithm.kind
     return ResolvedPolicy(policy=policy, label=label, run_id=run.id, run=run, experiment=experiment)
@@ -110,7 +109,7 @@ def evaluate_named(
     if scenario is not None and random is not None:
         raise UsageError("--scenario and --random exclude each other", "eval", "give one of them")
     trained = None
-    if name not in _controllers():
+    if name not in CONTROLLERS:
         trained = resolve_policy(name, None, device=device, registry=registry, checkpoint=checkpoint)
     if random is not None:
         if random < 1:
@@ -137,7 +136,71 @@ def evaluate_named(
         progress=progress,
     )
     if record and resolved.run is not None:
-        from ldectl.training.trainer import record_run_eval
-
         record_run_eval(resolved.run, result, random=random is not None, checkpoint=checkpoint)
     return result
+
+
+def load_policy(path: Path, *, device: str | torch.device = "cpu") -> tuple[nn.Module, ExperimentSpec, Checkpoint]:
+    """The trained policy of a run's checkpoint, rebuilt from the spec stored inside it.
+
+    Raises:
+        CheckpointError: a damaged file, or not a training checkpoint.
+    """
+    checkpoint = load_checkpoint(path)
+    where = str(path)
+    if checkpoint.attrs.get("kind") != TRAINING_CHECKPOINT:
+        kind = checkpoint.attrs.get("kind")
+        raise CheckpointError(f"not a training checkpoint (kind {kind!r})", where, "pass a run's checkpoint")
+    spec = spec_from_text(checkpoint.spec_text, where)
+    policy = build_algorithm_policy(spec.algorithm, spec.scenario.drone, spec.scenario.observation, device)
+    try:
+        state = join_state(checkpoint.tensors, checkpoint.json_blobs["policy"])
+        policy.load_state_dict(state, strict=True)
+    except (KeyError, RuntimeError) as exc:
+        raise CheckpointError(f"policy tensors do not fit the stored spec: {exc}", where, "retrain the run") from exc
+    policy.eval()
+    return policy.to(device), spec, checkpoint
+
+
+def resolve_run_policy(
+    name: str,
+    *,
+    registry: Path | str | None = None,
+    checkpoint: str = "best",
+    device: str | torch.device = "cpu",
+    controllers: list[str] | None = None,
+) -> tuple[RunPolicy, ExperimentSpec, Run]:
+    """The policy of run ``name`` (id or label) at its ``best`` or ``last`` checkpoint.
+
+    Raises:
+        RunNotFoundError: no such run (or no registry at all).
+        CheckpointError: the checkpoint is missing, damaged or not a training checkpoint.
+    """
+    reg = Registry(registry)
+    if not (reg.root / "FORMAT").is_file():
+        known = f"controllers are {', '.join(controllers)}; " if controllers else ""
+        raise RunNotFoundError(f"run or controller '{name}' not found", f"{known}no registry at {reg.root}",
+                               "train a run first, or pass --registry DIR")
+    run = reg.get(name)
+    policy, spec, _ = load_policy(run.resolve_checkpoint(checkpoint), device=device)  # type: ignore[arg-type]
+    return RunPolicy(policy, run.id), spec, run
+
+
+class RunPolicy:
+    """A run's trained policy as the evaluation runner flies it: checks the world it is attached to."""
+
+    def __init__(self, policy: nn.Module, run_id: str) -> None:
+        self.policy = policy
+        self.name = run_id
+
+    def attach(self, world: World) -> None:
+        dims = self.policy.action_space.dims
+        if world.action_dims != dims:
+            raise SpecError(
+                f"run {self.name} flies {dims}-D actions", f"the scenario's drones take {world.action_dims}-D actions",
+                f"evaluate on a scenario with drone.action_dims: {dims}",
+            )
+
+    @torch.no_grad()
+    def __call__(self, obs: Observation) -> torch.Tensor:
+        return self.policy(obs)

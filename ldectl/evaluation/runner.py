@@ -26,14 +26,15 @@ import numpy as np
 import torch
 from pydantic import BaseModel
 
-from ldectl.envs.building import resolve_device, resolve_specs
 from ldectl.errors import SpecError
 from ldectl.evaluation.stats import summarize
 from ldectl.evaluation.trajectories import TrajectoryRecorder
 from ldectl.sim import World
+from ldectl.sim.device import resolve_device
 from ldectl.sim.metrics import AGGREGATE_NAMES
 from ldectl.sim.types import Observation
 from ldectl.specs.loading import spec_label
+from ldectl.specs.resolve import resolve_pair
 
 EVAL_FORMAT = "ldectl.eval"
 EVAL_FORMAT_VERSION = 1
@@ -141,7 +142,7 @@ def evaluate(
         raise SpecError(f"episodes {episodes}", "must be at least 1", "pass --episodes 1 or more")
     if seed < 0:
         raise SpecError(f"seed {seed}", "must not be negative", "pass --seed 0 or more")
-    scenario_spec, formation_spec = resolve_specs(scenario, formation)
+    scenario_spec, formation_spec = resolve_pair(scenario, formation)
     world = World(scenario_spec, formation_spec, episodes, device=resolve_device(device))
     attach = getattr(policy, "attach", None)
     if callable(attach):

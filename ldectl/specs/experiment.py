@@ -145,6 +145,12 @@ class MaddpgSpec(_OffPolicySpec):
 
 AlgorithmSpec = Annotated[LdeMaddpgSpec | GatMaddpgSpec | MaddpgSpec, Field(discriminator="kind")]
 
+ALGORITHM_SPECS: dict[str, type[SpecModel]] = {
+    model.model_fields["kind"].default: model for model in (LdeMaddpgSpec, GatMaddpgSpec, MaddpgSpec)
+}
+"""Every learner's spec model by its ``kind``: the one list of algorithm names (``--algo``, specs, registry)."""
+ALGORITHM_NAMES: tuple[str, ...] = tuple(ALGORITHM_SPECS)
+
 
 class BudgetSpec(SpecModel):
     """How long to train: environment steps (per environment slot, summed over the batch) or episodes."""

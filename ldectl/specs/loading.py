@@ -345,20 +345,6 @@ def load_experiment(path: Path) -> ExperimentSpec:
     return spec
 
 
-def resolve_experiment(spec: ExperimentSpec, where: str, base_dir: Path | None = None) -> tuple[BaseModel, BaseModel]:
-    """The scenario and formation an experiment names (shipped name, path or inline).
-
-    A problem in a referenced file reads ``<experiment>: scenario: <file>: <field>: <message>``.
-    """
-    parts = []
-    for field, load in (("scenario", load_scenario), ("formation", load_formation)):
-        try:
-            parts.append(load(getattr(spec, field), base_dir))
-        except SpecError as exc:
-            raise SpecError(where, field, exc.line()) from None
-    return parts[0], parts[1]
-
-
 def spec_label(ref: str | BaseModel) -> str:
     """A short label for a spec reference: its name, file stem, or ``inline``."""
     if isinstance(ref, BaseModel):

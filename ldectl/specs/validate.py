@@ -14,9 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from ldectl.errors import SpecError
-from ldectl.specs.checks import check_pair
 from ldectl.specs.experiment import ExperimentSpec
-from ldectl.specs.loading import SpecKind, build, detect_kind, read_yaml, resolve_experiment
+from ldectl.specs.loading import SpecKind, build, detect_kind, read_yaml
+from ldectl.specs.resolve import resolve_pair
 
 YAML_SUFFIXES = (".yaml", ".yml")
 
@@ -43,8 +43,7 @@ def validate_file(path: Path) -> FileCheck:
         kind = detect_kind(data, str(path))
         spec = build(data, kind, str(path))
         if isinstance(spec, ExperimentSpec):
-            scenario, formation = resolve_experiment(spec, str(path), base_dir=path.parent)
-            check_pair(scenario, formation, where=str(path))
+            resolve_pair(spec.scenario, spec.formation, base_dir=path.parent, where=str(path))
     except SpecError as exc:
         return FileCheck(str(path), kind, False, exc.line(), exc)
     return FileCheck(str(path), kind, True)

@@ -28,28 +28,24 @@ if TYPE_CHECKING:
     from ldectl.store.checkpoint import (
         FORMAT_VERSION,
         Checkpoint,
-        flatten_state,
+        join_state,
         load_checkpoint,
-        optimizer_state_from,
-        optimizer_state_tensors,
         restore_rng_state,
         rng_state_tensors,
         save_checkpoint,
-        unflatten_state,
+        split_state,
     )
 
 _CHECKPOINT_NAMES = frozenset(
     {
         "FORMAT_VERSION",
         "Checkpoint",
-        "flatten_state",
+        "join_state",
         "load_checkpoint",
-        "optimizer_state_from",
-        "optimizer_state_tensors",
         "restore_rng_state",
         "rng_state_tensors",
         "save_checkpoint",
-        "unflatten_state",
+        "split_state",
     }
 )
 
@@ -63,15 +59,13 @@ __all__ = [
     "Run",
     "RunIndex",
     "default_registry_root",
-    "flatten_state",
+    "join_state",
     "load_checkpoint",
     "new_run_id",
-    "optimizer_state_from",
-    "optimizer_state_tensors",
     "restore_rng_state",
     "rng_state_tensors",
     "save_checkpoint",
-    "unflatten_state",
+    "split_state",
     "validate_label",
 ]
 

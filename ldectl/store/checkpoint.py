@@ -39,6 +39,7 @@ from ldectl.store.durable import fsync_dir, fsync_file
 
 FORMAT_NAME = "ldectl.checkpoint"
 FORMAT_VERSION = "1.0"
+TRAINING_CHECKPOINT = "training"  # the ``kind`` attribute of a run's checkpoints (the ones that hold a policy)
 
 AttrValue = str | int | float | bool
 _RESERVED_ATTRS = frozenset({"format", "format_version", "ldectl_version", "content_sha256"})
@@ -407,34 +408,16 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
 # torch state as named tensors
 
 
-def flatten_state(prefix: str, state_dict: Mapping[str, Any]) -> dict[str, torch.Tensor]:
-    """Name a module's state-dict tensors ``<prefix>/<key>``, detached and on CPU."""
-    flat = {}
-    for key, value in state_dict.items():
-        if not isinstance(value, torch.Tensor):
-            raise TypeError(f"state entry {key!r} is a {type(value).__name__}, not a tensor")
-        flat[f"{prefix}/{key}"] = value.detach().cpu()
-    return flat
+def split_state(state: Mapping[str, Any], prefix: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Split a nested state (a learner's or an optimiser's ``state_dict``) into named tensors and a JSON skeleton.
 
-
-def unflatten_state(prefix: str, tensors: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The inverse of :func:`flatten_state`: the ``<prefix>/`` entries, prefix stripped."""
-    head = f"{prefix}/"
-    state = {key[len(head) :]: value for key, value in tensors.items() if key.startswith(head)}
-    if not state:
-        raise CheckpointError(f"checkpoint holds no tensors under {prefix!r}", "", _FIX_DAMAGED)
-    return state
-
-
-def optimizer_state_tensors(
-    state_dict: Mapping[str, Any], prefix: str = "optimizer"
-) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """Split ``optimizer.state_dict()`` into named tensors and a JSON-able skeleton.
-
-    The skeleton keeps every non-tensor value (param groups, learning rates,
-    betas) and marks each tensor's place with ``{"$tensor": key}``; int-keyed
-    dicts become ``{"$items": [[k, v], ...]}`` and tuples ``{"$tuple": [...]}``,
-    so :func:`optimizer_state_from` restores the exact structure.
+    Tensors are named ``<prefix>/<path>`` by their keys in the nesting
+    (``policy/encoder.layers.0.weight``, ``algo/optimizers/actor/state/0/exp_avg``)
+    and copied to the CPU. The skeleton keeps every plain value (learning
+    rates, betas, counters) and marks each tensor's place with
+    ``{"$tensor": name}``; int-keyed dicts become ``{"$items": [[k, v], ...]}``
+    and tuples ``{"$tuple": [...]}``, so :func:`join_state` restores the exact
+    structure. This is the one way a checkpoint stores structured state.
     """
     tensors: dict[str, torch.Tensor] = {}
 
@@ -456,21 +439,21 @@ def optimizer_state_tensors(
             return [encode(v, [*path, str(i)]) for i, v in enumerate(value)]
         if value is None or isinstance(value, str | int | float | bool):
             return value
-        raise TypeError(f"optimizer state at {'/'.join(path)!r} holds a {type(value).__name__}")
+        raise TypeError(f"state at {'/'.join(path)!r} holds a {type(value).__name__}")
 
-    skeleton = encode(dict(state_dict), [])
+    skeleton = encode(dict(state), [])
     return tensors, skeleton
 
 
-def optimizer_state_from(tensors: Mapping[str, torch.Tensor], blob: Mapping[str, Any]) -> dict[str, Any]:
-    """Rebuild a dict for ``optimizer.load_state_dict`` from :func:`optimizer_state_tensors` output."""
+def join_state(tensors: Mapping[str, torch.Tensor], skeleton: Mapping[str, Any]) -> dict[str, Any]:
+    """Rebuild the nested state :func:`split_state` split (tensors are cloned)."""
 
     def decode(value: Any) -> Any:
         if isinstance(value, dict):
             if set(value) == {"$tensor"}:
                 key = value["$tensor"]
-                if key not in tensors:
-                    raise CheckpointError(f"optimizer state refers to missing tensor {key!r}", "", _FIX_DAMAGED)
+                if not isinstance(key, str) or key not in tensors:
+                    raise CheckpointError(f"stored state refers to missing tensor {key!r}", "", _FIX_DAMAGED)
                 return tensors[key].clone()
             if set(value) == {"$items"}:
                 return {decode(k): decode(v) for k, v in value["$items"]}
@@ -481,7 +464,9 @@ def optimizer_state_from(tensors: Mapping[str, torch.Tensor], blob: Mapping[str,
             return [decode(v) for v in value]
         return value
 
-    return decode(dict(blob))
+    if not isinstance(skeleton, Mapping):
+        raise CheckpointError("stored state skeleton is not a mapping", "", _FIX_DAMAGED)
+    return decode(dict(skeleton))
 
 
 def rng_state_tensors(

@@ -1,11 +1,41 @@
-"""Training: the trainer loop, the replay buffer, exploration schedules, presets and the throughput bench.
+"""Training: the run lifecycle, the off-policy loop, the replay buffer, exploration schedules and the bench.
 
-- ``trainer``: :class:`~ldectl.training.trainer.Trainer` (one loop for every
-  off-policy learner, exact checkpoint/resume), :func:`~ldectl.training.trainer.train`
-  (a run from start to end in a registry) and :func:`~ldectl.training.trainer.load_policy`.
-- ``replay``: the batched ring buffer of joint transitions.
+Glossary (the words every schedule and log record uses):
+
+- **frame**: one environment step of one environment slot. A batched world
+  step advances all B = ``num_envs`` slots, so it is B frames. Budgets
+  (``--steps``), warm-up, noise decay, ``eval_every``, ``checkpoint_every``
+  and ``log_every`` count frames.
+- **env step**: one call of ``World.step``, i.e. B frames at once.
+- **episode**: one slot from its reset until it is done (all drones held
+  their slots) or truncated (T_max). Slots finish at different times and are
+  reset on their own with fresh training seeds, so episodes overlap.
+- **update**: one gradient step of the learner on one batch of data (for
+  the off-policy loop: critics, actor and soft target update on one
+  minibatch sampled from the replay buffer).
+- **eval**: a held-out evaluation of the current policy without exploration
+  on ``eval_episodes`` episodes with seeds ``eval_seed + i``, run as one
+  batch by :func:`ldectl.evaluation.runner.evaluate`. Its **score** is
+  ``completion_rate − collision_rate`` (means over the episodes); the
+  checkpoint with the highest score so far is ``best``, the newest ``last``.
+- **exact resume**: a checkpoint holds the learner (networks, targets,
+  optimiser state), every RNG state, the counters and the world's tape (each
+  slot's episode seed and the actions it has flown since its reset), so a
+  resumed run continues bit for bit as if it had never stopped.
+
+Modules:
+
+- ``lifecycle``: :class:`~ldectl.training.lifecycle.TrainingLoop`, what every
+  loop shares (world, learner, counters, evaluations, checkpoints, resume).
+- ``offpolicy``: :class:`~ldectl.training.offpolicy.OffPolicyTrainer`, the
+  loop of the MADDPG family (replay, warm-up, noise, update ratio).
+- ``run``: :func:`~ldectl.training.run.train`, a run from start to end in a
+  registry, and ``LOOPS``, the loop each learner's registry entry names.
+- ``replay`` and ``replay_store``: the batched ring buffer of joint
+  transitions, and its write-once segments on disk.
+- ``world_tape``: what rebuilds the batched world on resume.
+- ``seeds``: the random streams drawn from the experiment seed.
 - ``exploration``: the decaying Gaussian noise schedule and warm-up actions.
-- ``presets``: building the experiment from a config file, ``--preset`` and flags.
 - ``bench``: frames and updates per second of the whole loop.
 
 Names are imported lazily, so importing the package does not import torch.
@@ -17,15 +47,13 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "Trainer": "ldectl.training.trainer",
-    "TrainResult": "ldectl.training.trainer",
-    "train": "ldectl.training.trainer",
-    "load_policy": "ldectl.training.trainer",
+    "OffPolicyTrainer": "ldectl.training.offpolicy",
+    "TrainingLoop": "ldectl.training.lifecycle",
+    "TrainResult": "ldectl.training.run",
+    "LOOPS": "ldectl.training.run",
+    "train": "ldectl.training.run",
     "ReplayBuffer": "ldectl.training.replay",
     "NoiseSchedule": "ldectl.training.exploration",
-    "PRESETS": "ldectl.training.presets",
-    "TrainOverrides": "ldectl.training.presets",
-    "resolve_experiment": "ldectl.training.presets",
     "bench_train": "ldectl.training.bench",
 }
 

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
-from ldectl.training.trainer import Trainer
+from ldectl.training.offpolicy import OffPolicyTrainer
 
 WARMUP_ITERATIONS = 3  # untimed loop iterations before each measurement (ours)
 
@@ -40,7 +40,7 @@ def _bench_spec(spec: ExperimentSpec, updates_per_step: float | None) -> Experim
     return spec.model_copy(update={"training": training, "budget": BudgetSpec(steps=10**12)})
 
 
-def _prefill(trainer: Trainer) -> None:
+def _prefill(trainer: OffPolicyTrainer) -> None:
     """Fill the buffer with at least one minibatch of uniform random transitions (untimed)."""
     batch = trainer.spec.algorithm.batch_size
     saved = trainer.spec.training.warmup_steps
@@ -59,7 +59,7 @@ def time_loop(
     spec: ExperimentSpec, frames: int, *, updates_per_step: float | None = None, device: str | None = None
 ) -> dict[str, Any]:
     """Run the training loop for at least ``frames`` frames; frames and updates per second."""
-    trainer = Trainer(_bench_spec(spec, updates_per_step), device=device)
+    trainer = OffPolicyTrainer(_bench_spec(spec, updates_per_step), device=device)
     trainer.begin()
     _prefill(trainer)
     for _ in range(WARMUP_ITERATIONS):
@@ -86,7 +86,7 @@ def time_loop(
 
 def time_update(spec: ExperimentSpec, repeats: int, *, device: str | None = None) -> dict[str, Any]:
     """Milliseconds of one update at the spec's batch size (mean over ``repeats``)."""
-    trainer = Trainer(_bench_spec(spec, None), device=device)
+    trainer = OffPolicyTrainer(_bench_spec(spec, None), device=device)
     trainer.begin()
     _prefill(trainer)
     batch = spec.algorithm.batch_size
@@ -124,7 +124,7 @@ def bench_train(
     at_ratio = time_loop(spec, frames, updates_per_step=ratio, device=device)
     at_ratio |= {"updates_per_frames": [updates, per_frames]}
     update = time_update(spec, update_repeats, device=device)
-    probe = Trainer(_bench_spec(spec, None), device=device)
+    probe = OffPolicyTrainer(_bench_spec(spec, None), device=device)
     return {
         "algo": spec.algorithm.kind,
         "scenario": getattr(probe.scenario, "name", None) or "inline",

@@ -18,33 +18,15 @@ to halve the observation storage (samples come back as float32).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import fields
 
 import torch
 
+from ldectl.algos.learner import Batch
 from ldectl.sim.types import NEIGHBOUR_DIM, OBSTACLE_DIM, SELF_DIM, Observation
 
 DEFAULT_MAX_BYTES = 4 * 2**30
 _OBS_FIELDS = tuple(f.name for f in fields(Observation))
-
-
-@dataclass
-class Batch:
-    """A minibatch of S transitions.
-
-    - ``obs``, ``next_obs``: :class:`Observation` with leading shape (S, N)
-    - ``actions``:     (S, N, A) executed commands in m/s
-    - ``rewards``:     (S, N) per-drone rewards r_i
-    - ``team_reward``: (S,) the team reward of the global critic
-    - ``terminated``:  (S,) bool, True when the episode ended for a reason other than the time limit
-    """
-
-    obs: Observation
-    actions: torch.Tensor
-    rewards: torch.Tensor
-    team_reward: torch.Tensor
-    next_obs: Observation
-    terminated: torch.Tensor
 
 
 class ReplayBuffer:

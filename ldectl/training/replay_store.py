@@ -1,0 +1,100 @@
+"""The replay buffer on disk, so an interrupted off-policy run resumes with exactly the buffer it had.
+
+The buffer is kept beside the checkpoints as write-once segments rather than
+inside each checkpoint, so a checkpoint costs the megabytes of the learner,
+not the gigabytes of the buffer.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ldectl.errors import CheckpointError
+from ldectl.store.checkpoint import load_checkpoint, save_checkpoint
+from ldectl.training.replay import ReplayBuffer
+
+
+class ReplaySegments:
+    """The replay buffer on disk: write-once segment files under ``<run>/replay/``.
+
+    Transitions are numbered in the order they were added (global index g;
+    the ring keeps the newest ``size`` of them, g at slot g mod capacity). At
+    each checkpoint the transitions added since the previous one are written
+    as ``seg_<first g>.h5`` (checkpoint format, own content hash), and the
+    checkpoint lists the segments that cover the ring's window with their
+    hashes. Resuming reads the listed segments, checks the hashes and puts
+    every transition back at its slot, so the buffer is restored exactly.
+    Segments that fall wholly out of the newest checkpoint's window are deleted.
+    """
+
+    def __init__(self, folder: Path, run_id: str) -> None:
+        self.folder = folder
+        self.run_id = run_id
+        self.segments: list[dict[str, Any]] = []  # {"name", "sha256", "start", "count"}
+        self.total_added = 0
+
+    def write(self, replay: ReplayBuffer, total_added: int) -> dict[str, Any]:
+        """Write the transitions not yet on disk; returns the blob the checkpoint stores."""
+        window_start = total_added - len(replay)
+        written_to = self.segments[-1]["start"] + self.segments[-1]["count"] if self.segments else 0
+        first = max(written_to, window_start)
+        if total_added > first:
+            state = replay.state_tensors()
+            slots = torch.arange(first, total_added) % replay.capacity
+            rows = {key: value[slots.to(value.device)] for key, value in state.items() if key.startswith("data/")}
+            name = f"seg_{first}.h5"
+            self.folder.mkdir(parents=True, exist_ok=True)
+            digest = save_checkpoint(
+                self.folder / name,
+                tensors=rows,
+                attrs={"kind": "replay-segment", "run_id": self.run_id, "start": first, "count": total_added - first},
+                spec_text="",
+            )
+            self.segments.append({"name": name, "sha256": digest, "start": first, "count": total_added - first})
+        self.segments = [s for s in self.segments if s["start"] + s["count"] > window_start]
+        self.total_added = total_added
+        return {"total_added": total_added, "segments": list(self.segments)}
+
+    def prune(self) -> None:
+        """Delete segment files no longer listed (wholly outside the newest window)."""
+        keep = {s["name"] for s in self.segments}
+        for path in self.folder.glob("seg_*.h5"):
+            if path.name not in keep:
+                path.unlink(missing_ok=True)
+
+    def restore(self, replay: ReplayBuffer, blob: dict[str, Any]) -> None:
+        """Fill ``replay`` from the segments ``blob`` lists; stray newer segments are deleted."""
+        self.segments = [dict(s) for s in blob["segments"]]
+        self.total_added = int(blob["total_added"])
+        listed = {s["name"] for s in self.segments}
+        for path in self.folder.glob("seg_*.h5"):  # written after the checkpoint by a run that then crashed
+            if path.name not in listed and int(path.stem.split("_")[1]) >= self.total_added:
+                path.unlink(missing_ok=True)
+        size = min(self.total_added, replay.capacity)
+        window_start = self.total_added - size
+        parts: dict[str, list[torch.Tensor]] = {}
+        for seg in self.segments:
+            ckpt = load_checkpoint(self.folder / seg["name"])
+            if ckpt.content_sha256 != seg["sha256"]:
+                raise CheckpointError(
+                    "replay segment does not match its checkpoint", str(ckpt.path), "resume from an older checkpoint"
+                )
+            skip = max(window_start - seg["start"], 0)
+            for key, value in ckpt.tensors.items():
+                parts.setdefault(key, []).append(value[skip:])
+        rows = {key: torch.cat(values) for key, values in parts.items()}
+        # slot s holds the transition g ≡ s (mod capacity) of the window [window_start, total_added)
+        slots = torch.arange(size)
+        order = (slots - window_start) % replay.capacity
+        state = {key: value[order] for key, value in rows.items()}
+        if not state:  # nothing stored yet: take the empty layout from the buffer itself
+            state = {key: value for key, value in replay.state_tensors().items() if key.startswith("data/")}
+        state |= {
+            "position": torch.tensor(self.total_added % replay.capacity),
+            "size": torch.tensor(size),
+            "capacity": torch.tensor(replay.capacity),
+        }
+        replay.load_state_tensors(state)
