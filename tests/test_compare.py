@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -118,6 +120,14 @@ def test_direction_of_improvement_follows_the_metric():
     assert paired["collision_rate"]["mean_diff"] == pytest.approx(-0.2)
     assert paired["collision_rate"]["prob_improvement"] == 1.0  # lower collision rate is better
     assert paired["completion_rate"]["prob_improvement"] == 1.0
+
+
+def test_seed_groups_and_metric_order_load_without_torch():
+    # `plot curves` and the tables import this package; only evaluating flies, and needs torch
+    code = "import sys, ldectl.evaluation.compare; print('torch' in sys.modules)"
+    repo_root = Path(__file__).resolve().parents[1]
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=repo_root)
+    assert result.stdout.strip() == "False"
 
 
 # ----------------------------------------------------------------------------

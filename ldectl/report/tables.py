@@ -12,7 +12,7 @@ from typing import Any
 
 from rich.table import Table
 
-from ldectl.evaluation.compare import metric_order
+from ldectl.evaluation.compare.payload import metric_order
 
 _UNITS = {"_rate": "%", "_s": "s", "_kj": "kJ", "_m": "m"}
 

@@ -1,0 +1,89 @@
+"""What ``ldectl compare`` puts side by side: entries, and how ENTRY strings name them.
+
+An entry is a classical controller (by name) or a trained run of the registry
+(by run id or label). :func:`resolve_entries` turns the command line's ENTRY
+strings into entries; :func:`resolve_with_baseline` adds the ``--baseline``
+entry to them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from ldectl.errors import UsageError
+from ldectl.store.registry import RUN_ID_RE, Registry
+
+
+@dataclass
+class Entry:
+    """One thing being compared: a controller or a registry run."""
+
+    ref: str
+    """What the user typed (run id, label or controller name)."""
+    policy: str
+    """The controller name, or the run's algorithm."""
+    run: Any = None
+    """The :class:`ldectl.store.registry.Run`, for a trained run."""
+
+    @property
+    def run_id(self) -> str | None:
+        return None if self.run is None else self.run.id
+
+    @property
+    def algo(self) -> str:
+        return self.policy
+
+    @property
+    def key(self) -> str:
+        """Identity for de-duplication: the run id or the controller name."""
+        return self.run_id or f"controller:{self.policy}"
+
+    @property
+    def label(self) -> str:
+        """Short display name: controller name, run label, or algorithm/seed/id suffix."""
+        if self.run is None:
+            return self.policy
+        manifest = self.run.manifest
+        if manifest.get("name"):
+            return str(manifest["name"])
+        return f"{self.policy}/seed{manifest.get('seed')}/{self.run.id[-6:]}"
+
+
+def resolve_entries(refs: Sequence[str], registry: Registry | None, controllers: Collection[str]) -> list[Entry]:
+    """Turn command-line references into entries, dropping repeats (same run or controller).
+
+    Controller names (``controllers``) win over run labels of the same
+    spelling; a run id always names the run. The registry (default: a
+    :class:`~ldectl.store.registry.Registry` at its default root) is only
+    opened when a reference is not a controller, so comparing controllers
+    needs no registry.
+    """
+    if not refs:
+        raise UsageError("nothing to compare", "ENTRY...", "pass run ids, labels or controller names (straight, apf)")
+    entries: list[Entry] = []
+    seen: set[str] = set()
+    for ref in refs:
+        if ref in controllers and not RUN_ID_RE.match(ref):
+            entry = Entry(ref=ref, policy=ref)
+        else:
+            if registry is None:
+                registry = Registry()
+            run = registry.get(ref)
+            entry = Entry(ref=ref, policy=str(run.manifest.get("algo") or "run"), run=run)
+        if entry.key not in seen:
+            seen.add(entry.key)
+            entries.append(entry)
+    return entries
+
+
+def resolve_with_baseline(
+    refs: Sequence[str], baseline: str | None, registry: Registry | None, controllers: Collection[str]
+) -> tuple[list[Entry], Entry | None]:
+    """The entries (the baseline appended unless listed) and the baseline's entry."""
+    entries = resolve_entries([*refs, *([baseline] if baseline else [])], registry, controllers)
+    if baseline is None:
+        return entries, None
+    key = resolve_entries([baseline], registry, controllers)[0].key
+    return entries, next(e for e in entries if e.key == key)
