@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -51,6 +52,15 @@ def make_run(registry: Registry, seed: int, name: str, algorithm=None):
     spec = ExperimentSpec(seed=seed, name=name, **({"algorithm": algorithm} if algorithm else {}))
     return registry.new_run(spec_text=to_yaml(spec), name=name, algo=spec.algorithm.kind, scenario="s7",
                             formation="diamond-9", seed=seed)
+
+
+def test_figures_only_draw():
+    # report/ takes its data from the caller: drawing a figure evaluates nothing and reads no run
+    code = ("import sys, ldectl.report.bars, ldectl.report.curves, ldectl.report.trajectory; "
+            "print(sorted(m for m in sys.modules if m.startswith(('ldectl.evaluation', 'ldectl.store'))))")
+    repo_root = Path(__file__).resolve().parents[1]
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=repo_root)
+    assert result.stdout.strip() == "[]"
 
 
 def test_palette_is_fixed_per_algorithm():

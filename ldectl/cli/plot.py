@@ -8,6 +8,13 @@ from typing import Annotated
 import typer
 
 from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
+from ldectl.report import require_matplotlib
+from ldectl.report.bars import load_compare_json, plot_compare_bars
+from ldectl.report.curves import plot_training_curves
+from ldectl.store.registry import Registry
+
+# The data sources pull in the comparison library (and, to fly, torch): they
+# are imported when a command runs, so the CLI starts without them.
 
 plot_app = typer.Typer(
     help="Figures: training curves, flight trajectories, comparison bars (needs matplotlib, the `plot` extra of ldectl).",
@@ -44,13 +51,10 @@ def curves(
 ) -> None:
     """Training curves: per-drone and swarm reward per episode, eval completion and collision per frame."""
     with errors_to_exit(ctx):
-        from ldectl.report import require_matplotlib
-
         require_matplotlib()
-        from ldectl.report.curves import training_curves
-        from ldectl.store.registry import Registry
+        from ldectl.cli.plot_sources import training_curve_lines
 
-        path = training_curves(Registry(registry), runs, out, smooth=smooth)
+        path = plot_training_curves(training_curve_lines(Registry(registry), runs), out, smooth=smooth)
     _done(ctx, json_output, {"out": str(path), "runs": list(runs)})
 
 
@@ -73,11 +77,8 @@ def trajectory(
 ) -> None:
     """Fly one episode and draw the flight paths, obstacles, start points and formation slots."""
     with errors_to_exit(ctx):
-        from ldectl.report import require_matplotlib
-
         require_matplotlib()
-        from ldectl.report.trajectory import fly_and_plot
-        from ldectl.store.registry import Registry
+        from ldectl.cli.plot_sources import fly_and_plot
 
         written = fly_and_plot(entry, out, scenario=scenario, formation=formation, seed=seed, view=view, gif=gif,
                                frames=frames, device=device, registry=Registry(registry))
@@ -96,11 +97,7 @@ def bars(
 ) -> None:
     """Grouped bars with 95% CI error bars from a saved compare result (one scenario or all-paper)."""
     with errors_to_exit(ctx):
-        from ldectl.report import require_matplotlib
-
         require_matplotlib()
-        from ldectl.report.bars import load_compare_json, plot_compare_bars
-
         payload = load_compare_json(source)
         path = plot_compare_bars(payload, out, metric or None, per_seed=per_seed)
     _done(ctx, json_output, {"out": str(path), "from": str(source)})

@@ -1,5 +1,7 @@
 """Reports: text tables of comparisons and paper-style figures.
 
+Everything here draws what it is given: a compare payload, a run's training
+records, a recorded trajectory; it evaluates nothing and opens no registry.
 ``tables`` renders compare payloads as rich tables (no extra dependency).
 The figures live in ``style`` (one colour per algorithm, the figure defaults),
 ``bars`` (grouped bars with confidence intervals), ``curves`` (training curves

@@ -3,10 +3,14 @@
 Four panels, after the paper's training figure: (a) mean per-drone episode
 reward and (b) swarm episode reward against training episodes, (c) held-out
 completion rate and (d) held-out collision rate against environment frames.
-Runs overlay in one figure. Runs that differ only by seed
-(:func:`ldectl.evaluation.compare.group_by_seed`) are drawn as one line, the
-mean over seeds on a common grid, with a shaded band: the inter-quartile range
-with four seeds or more, the min–max range below that.
+Runs overlay in one figure. Runs that differ only by seed (a seed group,
+:func:`ldectl.evaluation.compare.seed_groups.group_by_seed`) are drawn as one
+line, the mean over seeds on a common grid, with a shaded band: the
+inter-quartile range with four seeds or more, the min–max range below that.
+This module only draws: :func:`curves_from_records` sorts one run's records
+into the panels and :func:`plot_training_curves` draws the lines it is
+given (``ldectl plot curves`` reads the runs and groups them in
+``ldectl.cli.plot_sources``).
 """
 
 from __future__ import annotations
@@ -190,30 +194,3 @@ def _line_label(group: Sequence[RunCurves]) -> str:
         return group[0].label
     return f"{algo_label(group[0].algo)} ({len(group)} seeds)"
 
-
-def training_curves(registry: Any, refs: Sequence[str], out: Path | str, *, smooth: int = 1) -> Path:
-    """Resolve run references, group them by seed and plot their curves into ``out``."""
-    from ldectl.evaluation.compare import group_by_seed
-
-    if not refs:
-        raise UsageError("no runs to plot", "RUN...", "pass run ids or labels (`ldectl runs list`)")
-    runs, seen = [], set()
-    for ref in refs:
-        run = registry.get(ref)
-        if run.id not in seen:
-            seen.add(run.id)
-            runs.append(run)
-    curves = {}
-    for run in runs:
-        manifest = run.manifest
-        label = manifest.get("name") or f"{algo_label(str(manifest.get('algo')))} seed {manifest.get('seed')}"
-        curves[run.id] = curves_from_records(run.read_metrics(), str(label), str(manifest.get("algo") or "run"))
-    grouped = {run.id: members for members in group_by_seed(runs) for run in members}
-    lines, drawn = [], set()
-    for run in runs:
-        if run.id in drawn:
-            continue
-        members = grouped.get(run.id, [run])
-        drawn.update(m.id for m in members)
-        lines.append([curves[m.id] for m in members])
-    return plot_training_curves(lines, out, smooth=smooth)

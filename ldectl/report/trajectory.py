@@ -7,9 +7,10 @@ first collision of a drone, if any, as a red cross. The side view is the
 vertical plane through the start point and the goal, so the climb to the
 formation and the obstacles in the way read at once.
 
-:class:`Trajectory` holds one episode in plain numpy arrays; it is read from
-the trajectory HDF5 file that ``evaluate(..., save_trajectories=...)`` writes
-(:func:`read_trajectory`), so the drawing code never touches the simulator.
+:class:`Trajectory` holds one episode in plain numpy arrays, and this module
+only draws it: it never touches the simulator or the file the episode was
+recorded to (``ldectl plot trajectory`` flies and reads one in
+``ldectl.cli.plot_sources``).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ldectl.errors import CheckpointError, UsageError
+from ldectl.errors import UsageError
 from ldectl.report import require_matplotlib
 from ldectl.report.style import RC_PARAMS, algo_label
 
@@ -71,46 +72,6 @@ class Trajectory:
     def moves(self, k: int) -> bool:
         path = self.obstacle_positions[:, k]
         return bool(np.ptp(path, axis=0).max() > 1e-6)
-
-
-# ----------------------------------------------------------------------------
-# reading
-
-
-def read_trajectory(path: Path | str, episode: int = 0) -> Trajectory:
-    """Episode ``episode`` of a file written by ``evaluate(..., save_trajectories=path)``.
-
-    The file's per-step datasets are ``(T, B, ...)``; frames after an episode's
-    end repeat its last state and are cut off here (``steps[b] + 1`` frames).
-    """
-    from ldectl.evaluation.trajectories import read_trajectories
-
-    path = Path(path)
-    try:
-        attrs, arrays = read_trajectories(path)
-    except (OSError, ValueError) as exc:
-        fix = "write it with `ldectl eval --save-trajectories`"
-        raise CheckpointError(f"cannot read trajectory file: {exc}", str(path), fix) from None
-    try:
-        positions = arrays["positions"]
-        count = positions.shape[1]
-        if not 0 <= episode < count:
-            raise UsageError(f"episode {episode} is not in the file ({count} episodes)", str(path), f"pick 0-{count - 1}")
-        steps = int(arrays["steps"][episode]) + 1 if "steps" in arrays else positions.shape[0]
-        obstacles = arrays.get("obstacle_positions", np.zeros((positions.shape[0], count, 0, 3)))
-        m = obstacles.shape[2]
-        return Trajectory(
-            positions=np.asarray(positions[:steps, episode], dtype=float),
-            obstacle_positions=np.asarray(obstacles[:steps, episode], dtype=float),
-            obstacle_radius=np.asarray(arrays.get("obstacle_radius", np.zeros((count, m)))[episode], dtype=float),
-            obstacle_mask=np.asarray(arrays.get("obstacle_mask", np.ones((count, m), dtype=bool))[episode], dtype=bool),
-            slot_targets=np.asarray(arrays["slot_targets"][episode], dtype=float),
-            collided=np.asarray(arrays["collided"][:steps, episode], dtype=bool),
-            arrived=np.asarray(arrays["arrived"][:steps, episode], dtype=bool),
-            dt=float(attrs.get("dt", 0.1)),
-        )
-    except KeyError as exc:
-        raise CheckpointError(f"trajectory file has no {exc} dataset", str(path), "write it with a current ldectl") from None
 
 
 # ----------------------------------------------------------------------------
@@ -420,52 +381,3 @@ def _animate_3d(ax: Any, traj: Trajectory, colors: list[Any], title: str) -> Any
 
     return update
 
-
-# ----------------------------------------------------------------------------
-# from a policy name to a figure
-
-
-def fly_and_plot(
-    ref: str,
-    out: Path | str,
-    *,
-    scenario: str | None = None,
-    formation: str | None = None,
-    seed: int = 0,
-    view: str = "3d",
-    gif: bool = False,
-    frames: int = GIF_MAX_FRAMES,
-    device: str = "auto",
-    registry: Any = None,
-) -> dict[str, Any]:
-    """Fly one episode (seed ``seed``) of ``ref`` (a controller or a run) and draw it.
-
-    The scenario and formation default to the run's own (the specs it was
-    trained on), for a controller to the experiment defaults. Writes the still figure to ``out`` and, with ``gif``,
-    the animation next to it (same name, ``.gif``). Returns what was written.
-    """
-    import tempfile
-
-    from ldectl.evaluation.policies import evaluate_named
-
-    if view not in VIEWS:
-        raise UsageError(f"view {view!r} is not one of {', '.join(VIEWS)}", "--view", "use top, side or 3d")
-    if frames < 2:
-        raise UsageError(f"--frames {frames} is too few for an animation", "--frames", "pass 2 or more")
-    require_matplotlib()
-    root = None if registry is None else registry.root
-    with tempfile.TemporaryDirectory(prefix="ldectl-trajectory-") as tmp:
-        path = Path(tmp) / "trajectory.h5"
-        # no scenario/formation given: evaluate_named flies the run's own (its inline specs), or the defaults
-        result = evaluate_named(ref, scenario=scenario, formation=formation, episodes=1, seed=seed, device=device,
-                                save_trajectories=path, registry=root)
-        traj = read_trajectory(path)
-    manifest = registry.get(result.run_id).manifest if registry is not None and result.run_id else {}
-    labels = {"policy": str(manifest.get("algo") or result.policy), "scenario": result.scenario,
-              "formation": result.formation, "seed": seed}
-    written = {"out": str(plot_trajectory(traj, out, view=view, **labels))}
-    if gif:
-        gif_path = Path(out).with_suffix(".gif")
-        written["gif"] = str(animate_trajectory(traj, gif_path, view=view, max_frames=frames, **labels))
-    return {**written, "policy": result.policy, "scenario": result.scenario, "formation": result.formation, "seed": seed,
-            "view": view, "steps": traj.steps - 1}
