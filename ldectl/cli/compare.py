@@ -8,6 +8,9 @@ from typing import Annotated
 import typer
 
 from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, state
+from ldectl.report import require_matplotlib
+from ldectl.report.bars import plot_compare_bars
+from ldectl.store.registry import Registry
 
 RegistryOption = Annotated[
     Path | None,
@@ -58,16 +61,15 @@ def compare_command(
     quiet: QuietOption = False,
 ) -> None:
     """Evaluate every entry on the same episodes and tabulate SPEC §9 metrics with 95% CIs."""
+    # The comparison library and the tables load scipy.stats: imported when the command runs, not at CLI start-up.
     from ldectl.evaluation.compare import CompareRequest, RunnerBackend, run_compare, validate_metrics
-    from ldectl.store.registry import Registry
+    from ldectl.report.tables import render_compare
 
     app_state = state(ctx)
     progress = app_state.err.log if app_state.progress_enabled(json_output, quiet) else None
     with errors_to_exit(ctx):
         metric = validate_metrics(metric)
         if plot is not None:  # fail before the evaluations, not after
-            from ldectl.report import require_matplotlib
-
             require_matplotlib()
         request = CompareRequest(entries, scenario=scenario, random=random, formation=formation, episodes=episodes,
                                  seed=seed, baseline=baseline)
@@ -75,14 +77,10 @@ def compare_command(
         backend = RunnerBackend(runs, device=device, checkpoint=checkpoint)
         payload = run_compare(request, registry=runs, backend=backend, progress=progress)
         if plot is not None:
-            from ldectl.report.bars import plot_compare_bars
-
             plot_compare_bars(payload, plot, metric or None, per_seed=per_seed)
     if json_output:
         emit_json(payload)
         return
-    from ldectl.report.tables import render_compare
-
     render_compare(app_state.out, payload, metric or None, per_seed=per_seed)
     if plot is not None:
         app_state.out.print(f"wrote {plot}")
