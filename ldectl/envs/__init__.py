@@ -38,8 +38,13 @@ if ENV_ID not in gymnasium.registry:
 
 
 def parallel_env(scenario: Any = "s7", formation: Any = "diamond-9", **kwargs: Any) -> SwarmParallelEnv:
-    """A PettingZoo ``ParallelEnv`` of one swarm (agents ``drone_0`` …); needs ``pettingzoo``."""
-    from ldectl.envs.parallel import SwarmParallelEnv
+    """A PettingZoo ``ParallelEnv`` of one swarm (agents ``drone_0`` …); needs the ``pettingzoo`` extra."""
+    try:
+        from ldectl.envs.parallel import SwarmParallelEnv
+    except ModuleNotFoundError as exc:
+        if exc.name != "pettingzoo":
+            raise
+        raise ImportError("the PettingZoo adapter needs pettingzoo: pip install 'ldectl[pettingzoo]'") from None
 
     return SwarmParallelEnv(scenario, formation, **kwargs)
 
