@@ -23,8 +23,9 @@ from pydantic import BaseModel, ValidationError
 
 from ldectl.errors import SpecError
 from ldectl.specs.base import FieldError
-from ldectl.specs.experiment import ExperimentSpec
+from ldectl.specs.experiment import ALGORITHM_NAMES, ExperimentSpec
 from ldectl.specs.formation import FORMATION_KINDS, FormationSpec, formation_adapter
+from ldectl.specs.obstacles import MOTION_KINDS
 from ldectl.specs.scenario import FixedScenarioSpec, RandomScenarioSpec, scenario_adapter
 
 SpecKind = Literal["scenario", "formation", "experiment"]
@@ -245,9 +246,7 @@ def _is_union_label(part: str) -> bool:
     return part in ("str", "int", "float", "bool", "none") or "[" in part
 
 
-_ALL_TAGS = set(FORMATION_KINDS) | set(SCENARIO_KINDS) | {
-    "static", "linear", "harmonic", "circular", "random_walk", "lde-maddpg", "gat-maddpg", "maddpg",
-}
+_ALL_TAGS = set(FORMATION_KINDS) | set(SCENARIO_KINDS) | set(MOTION_KINDS) | set(ALGORITHM_NAMES)
 
 
 def _path_by_name(loc: tuple[Any, ...]) -> list[str | int]:
