@@ -17,10 +17,12 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import gymnasium
+from pydantic import BaseModel
 
 from ldectl.envs.building import apply_overrides, resolve_device, resolve_specs
 from ldectl.envs.swarm_env import SwarmEnv
 from ldectl.envs.vector import SwarmVectorEnv
+from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 
 if TYPE_CHECKING:
     from ldectl.envs.parallel import SwarmParallelEnv
@@ -36,7 +38,9 @@ if ENV_ID not in gymnasium.registry:
     )
 
 
-def parallel_env(scenario: Any = "s7", formation: Any = "diamond-9", **kwargs: Any) -> SwarmParallelEnv:
+def parallel_env(
+    scenario: str | BaseModel = DEFAULT_SCENARIO, formation: str | BaseModel = DEFAULT_FORMATION, **kwargs: Any
+) -> SwarmParallelEnv:
     """A PettingZoo ``ParallelEnv`` of one swarm (agents ``drone_0`` …); needs ``pettingzoo``."""
     from ldectl.envs.parallel import SwarmParallelEnv
 

@@ -22,6 +22,7 @@ from ldectl.envs import spaces as sw_spaces
 from ldectl.envs.building import resolve_device, resolve_specs
 from ldectl.envs.swarm_env import SEED_LIMIT, metrics_to_numpy, world_info
 from ldectl.sim import World
+from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 
 
 class SwarmParallelEnv(ParallelEnv):
@@ -31,8 +32,8 @@ class SwarmParallelEnv(ParallelEnv):
 
     def __init__(
         self,
-        scenario: str | BaseModel = "s7",
-        formation: str | BaseModel = "diamond-9",
+        scenario: str | BaseModel = DEFAULT_SCENARIO,
+        formation: str | BaseModel = DEFAULT_FORMATION,
         *,
         device: str | torch.device = "cpu",
         overrides: dict[str, Any] | None = None,
@@ -128,6 +129,8 @@ class SwarmParallelEnv(ParallelEnv):
         return infos
 
 
-def parallel_env(scenario: str | BaseModel = "s7", formation: str | BaseModel = "diamond-9", **kwargs: Any) -> SwarmParallelEnv:
+def parallel_env(
+    scenario: str | BaseModel = DEFAULT_SCENARIO, formation: str | BaseModel = DEFAULT_FORMATION, **kwargs: Any
+) -> SwarmParallelEnv:
     """PettingZoo's conventional constructor name for :class:`SwarmParallelEnv`."""
     return SwarmParallelEnv(scenario, formation, **kwargs)

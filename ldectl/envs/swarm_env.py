@@ -22,6 +22,7 @@ from pydantic import BaseModel
 from ldectl.envs import spaces as sw_spaces
 from ldectl.envs.building import resolve_device, resolve_specs
 from ldectl.sim import World
+from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 
 SEED_LIMIT = 2**31 - 1
 
@@ -62,8 +63,8 @@ class SwarmEnv(gym.Env):
     """A single swarm flying one scenario in one formation.
 
     Args:
-        scenario: shipped name (``"s7"``), YAML path or a scenario model.
-        formation: shipped name (``"diamond-9"``), YAML path or a formation model.
+        scenario: shipped name, YAML path or a scenario model (default: the default experiment's).
+        formation: shipped name, YAML path or a formation model (default: the default experiment's).
         device: torch device of the world (``"cpu"``, ``"cuda"`` or ``"auto"``).
         overrides: scenario fields to change; dotted keys reach nested fields.
         **fields: more scenario overrides given as keywords (``goal=(50, 50, 100)``).
@@ -73,8 +74,8 @@ class SwarmEnv(gym.Env):
 
     def __init__(
         self,
-        scenario: str | BaseModel = "s7",
-        formation: str | BaseModel = "diamond-9",
+        scenario: str | BaseModel = DEFAULT_SCENARIO,
+        formation: str | BaseModel = DEFAULT_FORMATION,
         *,
         device: str | torch.device = "cpu",
         overrides: dict[str, Any] | None = None,

@@ -25,6 +25,7 @@ from ldectl.envs import spaces as sw_spaces
 from ldectl.envs.building import resolve_device, resolve_specs
 from ldectl.envs.swarm_env import SEED_LIMIT, metrics_to_numpy, world_info
 from ldectl.sim import World
+from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 
 
 class SwarmVectorEnv(VectorEnv):
@@ -42,8 +43,8 @@ class SwarmVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 1,
-        scenario: str | BaseModel = "s7",
-        formation: str | BaseModel = "diamond-9",
+        scenario: str | BaseModel = DEFAULT_SCENARIO,
+        formation: str | BaseModel = DEFAULT_FORMATION,
         *,
         device: str | torch.device = "cpu",
         overrides: dict[str, Any] | None = None,

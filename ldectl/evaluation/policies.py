@@ -19,11 +19,10 @@ from pydantic import BaseModel
 
 from ldectl.errors import UsageError
 from ldectl.evaluation.runner import EvalResult, Policy, ProgressCallback, evaluate
-from ldectl.specs import ExperimentSpec, load_scenario
+from ldectl.specs import load_scenario
+from ldectl.specs.defaults import DEFAULT_EVAL_EPISODES, DEFAULT_FORMATION, DEFAULT_SCENARIO
 
-DEFAULT_SCENARIO: str = ExperimentSpec.model_fields["scenario"].default
-DEFAULT_FORMATION: str = ExperimentSpec.model_fields["formation"].default
-DEFAULT_EPISODES = 100
+DEFAULT_EPISODES = DEFAULT_EVAL_EPISODES
 RANDOM_SCENARIO = "random"
 
 

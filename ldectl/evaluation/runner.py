@@ -33,6 +33,7 @@ from ldectl.evaluation.trajectories import TrajectoryRecorder
 from ldectl.sim import World
 from ldectl.sim.metrics import AGGREGATE_NAMES
 from ldectl.sim.types import Observation
+from ldectl.specs.defaults import DEFAULT_EVAL_EPISODES
 from ldectl.specs.loading import spec_label
 
 EVAL_FORMAT = "ldectl.eval"
@@ -111,7 +112,7 @@ def evaluate(
     policy: Policy,
     scenario: str | BaseModel,
     formation: str | BaseModel,
-    episodes: int = 100,
+    episodes: int = DEFAULT_EVAL_EPISODES,
     seed: int = 0,
     *,
     device: str | torch.device = "cpu",
