@@ -10,6 +10,7 @@ import torch
 from ldectl.nn import ActionSpace, Actor, ConcatCritic, GATEncoder, LocalCritic, MLPEncoder, Policy, SetCritic
 from ldectl.nn.critics import neighbour_lookahead, slot_lookahead
 from ldectl.sim.types import Observation
+from ldectl.specs.experiment import LdeMaddpgSpec
 from ldectl.specs.scenario import DroneSpec
 
 EMBED = 16
@@ -35,7 +36,8 @@ def random_obs(b: int, n: int, k: int, m: int, seed: int = 0, p_neighbour: float
 def make_policy(encoder: str = "gat", drone: DroneSpec | None = None, k: int = 8, m: int = 4, seed: int = 0) -> Policy:
     torch.manual_seed(seed)
     space = ActionSpace.from_drone(drone or DroneSpec())
-    enc = GATEncoder(EMBED, layers=2, heads=2) if encoder == "gat" else MLPEncoder(EMBED, k, m)
+    gain = LdeMaddpgSpec().slot_fine_gain
+    enc = GATEncoder(EMBED, layers=2, heads=2, fine_gain=gain) if encoder == "gat" else MLPEncoder(EMBED, k, m, fine_gain=gain)
     return Policy(enc, Actor(EMBED, [32, 32], space))
 
 

@@ -27,12 +27,9 @@ LEAKY_SLOPE = 0.2  # negative slope of the attention logits' LeakyReLU (the usua
 
 
 SELF_INPUT_DIM = SELF_DIM + 5  # two offsets gain a log-distance each, the slot offset a fine copy (see compress_self_features)
-SLOT_FINE_GAIN = 10.0  # default gain of the fine slot offset: exact within position_scale / 10 (1 m by default) (ours)
 
 
-def compress_self_features(
-    self_features: torch.Tensor, own_velocity: bool = True, fine_gain: float = SLOT_FINE_GAIN
-) -> torch.Tensor:
+def compress_self_features(self_features: torch.Tensor, own_velocity: bool, fine_gain: float) -> torch.Tensor:
     """(…, 12) self features → (…, 17) network input with bounded offsets.
 
     With ``own_velocity`` False the drone's own velocity is zeroed: under
@@ -44,12 +41,13 @@ def compress_self_features(
     x / max(1, ‖x‖) (exact within one sensing radius, a unit direction beyond)
     followed by log(1 + ‖x‖), keeping fine resolution near the slot and a
     bounded, monotone code of distance far from it. The slot offset also
-    comes as a fine copy, g·x / max(1, ‖g·x‖) (g = ``fine_gain``, 10): exact
-    within 1 m of the slot (at the default scales), where stopping is decided, and a unit direction
-    beyond. Under first-order dynamics, v_max times this copy is the command
-    that lands on the slot in one step, so the actor can learn stopping as a
-    nearly linear map (ours). Velocity and scaled
-    position (already within [−1, 1]) pass through.
+    comes as a fine copy, g·x / max(1, ‖g·x‖) (g = ``fine_gain``, the
+    algorithm spec's ``slot_fine_gain``): exact within position_scale / g of
+    the slot, where stopping is decided, and a unit direction beyond. Under
+    first-order dynamics, v_max times this copy is the command that lands on
+    the slot in one step, so the actor can learn stopping as a nearly linear
+    map (ours). Velocity and scaled position (already within [−1, 1]) pass
+    through.
     """
     velocity, slot, goal, position = self_features.split(3, dim=-1)
     parts = [velocity if own_velocity else torch.zeros_like(velocity)]
@@ -200,7 +198,7 @@ class SelfEncoder(nn.Module):
     ``forward(self_features (B, N, 12)) -> (B, N, out_dim)``.
     """
 
-    def __init__(self, width: int, own_velocity: bool = True, fine_gain: float = SLOT_FINE_GAIN) -> None:
+    def __init__(self, width: int, own_velocity: bool, fine_gain: float) -> None:
         super().__init__()
         self.net = mlp(SELF_INPUT_DIM, [width], width, activate_output=True)
         self.out_dim = width
@@ -220,7 +218,7 @@ class GATEncoder(nn.Module):
 
     def __init__(
         self, embed_dim: int, layers: int, heads: int, width: int | None = None, own_velocity: bool = True,
-        fine_gain: float = SLOT_FINE_GAIN,
+        *, fine_gain: float,
     ) -> None:
         super().__init__()
         width = width or embed_dim
@@ -270,7 +268,7 @@ class MLPEncoder(nn.Module):
 
     def __init__(
         self, embed_dim: int, max_neighbours: int, max_obstacles: int, hidden: tuple[int, ...] | None = None,
-        own_velocity: bool = True, fine_gain: float = SLOT_FINE_GAIN,
+        own_velocity: bool = True, *, fine_gain: float,
     ) -> None:
         super().__init__()
         self.own_velocity = own_velocity
