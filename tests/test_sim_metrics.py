@@ -13,16 +13,17 @@ from ldectl.sim.energy import PowerModel
 from ldectl.specs import load_formation, load_scenario
 from ldectl.specs.formation import PointsFormation
 from ldectl.specs.obstacles import ObstacleSpec
-from ldectl.specs.scenario import EnergySpec, EpisodeSpec, FixedScenarioSpec, SpawnSpec
+from ldectl.specs.scenario import EnergySpec, EpisodeSpec, FixedScenarioSpec, MetricsSpec, SpawnSpec
 
 F64 = torch.float64
 ALL = torch.tensor([True])
 
 
 def world(n: int = 1, spacing: float = 3.0, obstacles=(), goal=(100.0, 100.0, 100.0), t_max: float = 10.0,  # type: ignore[no-untyped-def]
-          formation=None, num_envs: int = 1) -> World:
+          formation=None, num_envs: int = 1, metrics_spec: MetricsSpec | None = None) -> World:
     scenario = FixedScenarioSpec(
         episode=EpisodeSpec(dt=0.25, t_max=t_max),
+        metrics=metrics_spec or MetricsSpec(),
         spawn=SpawnSpec(jitter=0.0, spacing=spacing),
         goal=goal,
         obstacles=[ObstacleSpec(position=p, radius=r) for p, r in obstacles],
@@ -191,9 +192,9 @@ def test_power_model_matches_the_scalar_reference() -> None:
 
 
 # --------------------------------------------------------------------------- response time
-def encounter_world(goal=(100.0, 100.0, 100.0)) -> World:  # type: ignore[no-untyped-def]
+def encounter_world(goal=(100.0, 100.0, 100.0), metrics_spec: MetricsSpec | None = None) -> World:  # type: ignore[no-untyped-def]
     # flying +x at 1 m a step from x = 1: the sphere's surface (centre x = 21, r = 5) is 10 m away after step 5
-    return world(1, obstacles=[((21.0, 1.0, 1.0), 5.0)], goal=goal)
+    return world(1, obstacles=[((21.0, 1.0, 1.0), 5.0)], goal=goal, metrics_spec=metrics_spec)
 
 
 def test_scripted_turn_gives_the_response_time() -> None:
@@ -210,10 +211,10 @@ def test_scripted_turn_gives_the_response_time() -> None:
     assert m["unanswered_encounters"] == 0.0
 
 
-@pytest.mark.parametrize(("angle_deg", "answered"), [(20.0, False), (29.0, False), (31.0, True), (60.0, True)])
-def test_only_turns_beyond_30_degrees_answer(angle_deg: float, answered: bool) -> None:
+@pytest.mark.parametrize(("beyond_deg", "answered"), [(-10.0, False), (-1.0, False), (1.0, True), (30.0, True)])
+def test_only_turns_beyond_the_response_angle_answer(beyond_deg: float, answered: bool) -> None:
     w = encounter_world()
-    a = math.radians(angle_deg)
+    a = math.radians(MetricsSpec().response_angle_deg + beyond_deg)
     for k in range(1, 10):
         v = (4.0, 0.0, 0.0) if k <= 6 else (4.0 * math.cos(a), 4.0 * math.sin(a), 0.0)
         w.step(torch.tensor([[v]], dtype=F64))
@@ -222,6 +223,17 @@ def test_only_turns_beyond_30_degrees_answer(angle_deg: float, answered: bool) -
         assert m["response_time_s"] == pytest.approx(2 * 0.25) and m["unanswered_encounters"] == 0.0
     else:
         assert math.isnan(m["response_time_s"]) and m["unanswered_encounters"] == 1.0
+
+
+@pytest.mark.parametrize(("response_angle_deg", "turn_deg", "answered"), [(15.0, 20.0, True), (45.0, 40.0, False)])
+def test_the_scenario_sets_the_response_angle(response_angle_deg: float, turn_deg: float, answered: bool) -> None:
+    # under the default 30° the 20° turn would not answer and the 40° turn would
+    w = encounter_world(metrics_spec=MetricsSpec(response_angle_deg=response_angle_deg))
+    a = math.radians(turn_deg)
+    for k in range(1, 10):
+        v = (4.0, 0.0, 0.0) if k <= 6 else (4.0 * math.cos(a), 4.0 * math.sin(a), 0.0)
+        w.step(torch.tensor([[v]], dtype=F64))
+    assert (metrics(w)["unanswered_encounters"] == 0.0) is answered
 
 
 def test_stopping_answers_an_encounter() -> None:

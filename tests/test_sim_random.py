@@ -106,6 +106,19 @@ def test_the_world_flies_the_drawn_layout() -> None:
     assert r.obs.obstacle_mask.sum(-1).max() <= w.obstacle_mask.sum(-1).max()
 
 
+def test_the_generator_sets_the_tries_per_obstacle() -> None:
+    # four obstacles in the corridor rarely fit at the first draw each; the default tries always place them
+    assert RandomObstaclesSpec().max_tries == 100
+    seeds = range(12)
+    placed = [len(random_obstacles(spec(count_min=4, count_max=4), seed, N)) for seed in seeds]
+    first_draws = spec(count_min=4, count_max=4, max_tries=1)
+    placed_once = [len(random_obstacles(first_draws, seed, N)) for seed in seeds]
+    assert placed == [4] * 12 and min(placed_once) < 4
+    w = World(first_draws, load_formation("diamond-9"), len(seeds))
+    w.reset(list(seeds))
+    assert w.obstacle_mask.sum(-1).tolist() == placed_once
+
+
 def test_empty_random_scenario_world() -> None:
     w = World(spec(count_min=0, count_max=0), load_formation("diamond-9"), 2)
     obs = w.reset([0, 1])

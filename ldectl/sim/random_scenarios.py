@@ -12,8 +12,8 @@ uniform on the unit sphere (linear velocity, harmonic axis), an amplitude or
 circle radius (uniform), a phase (uniform in [0, 2π)), a circle plane (xy, xz
 or yz) and turning sense; ω = speed / amplitude.
 
-A candidate is rejected and redrawn (at most ``max_tries`` times, then that
-obstacle is dropped) when its centre or its position at t = 0 leaves the
+A candidate is rejected and redrawn (at most ``generator.max_tries`` times,
+then that obstacle is dropped) when its centre or its position at t = 0 leaves the
 airspace, when it covers the spawn point or touches a (jittered) spawn grid
 point at t = 0, or when its surface comes within ``min_gap`` of an obstacle
 already placed (at t = 0).
@@ -36,7 +36,6 @@ from ldectl.specs.obstacles import (
 )
 from ldectl.specs.scenario import FixedScenarioSpec, RandomObstaclesSpec, RandomScenarioSpec
 
-MAX_TRIES = 100  # rejection-sampling tries per obstacle (ours)
 _DRAWS_PER_TRY = 12
 _PLANES = ("xy", "xz", "yz")
 _PLANE_AXES = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
@@ -58,7 +57,7 @@ def _perpendicular_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return e1, np.cross(direction, e1)
 
 
-def random_obstacles(spec: RandomScenarioSpec, seed: int, num_agents: int, max_tries: int = MAX_TRIES) -> list[ObstacleSpec]:
+def random_obstacles(spec: RandomScenarioSpec, seed: int, num_agents: int) -> list[ObstacleSpec]:
     """The obstacles of the episode with seed ``seed`` for a swarm of ``num_agents`` drones."""
     gen = spec.generator
     draws = CounterStream(seed, STREAM_LAYOUT)
@@ -76,7 +75,7 @@ def random_obstacles(spec: RandomScenarioSpec, seed: int, num_agents: int, max_t
     out: list[ObstacleSpec] = []
     r = gen.radius
     for _ in range(count):
-        for _ in range(max_tries):
+        for _ in range(gen.max_tries):
             u = draws.draw(_DRAWS_PER_TRY)
             frac = gen.corridor_start + u[0] * (gen.corridor_end - gen.corridor_start)
             lateral, angle = gen.lateral_max * math.sqrt(u[1]), 2.0 * math.pi * u[2]

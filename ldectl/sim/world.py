@@ -30,7 +30,7 @@ from ldectl.sim.hashing import check_seeds
 from ldectl.sim.metrics import EpisodeRecorder
 from ldectl.sim.motion import ObstacleField, ObstacleLayout
 from ldectl.sim.observe import Geometry, Measurer, ObservationBuilder, SensingConfig, planes
-from ldectl.sim.random_scenarios import MAX_TRIES, random_obstacles
+from ldectl.sim.random_scenarios import random_obstacles
 from ldectl.sim.reward import RewardConfig, global_shares, reward_terms
 from ldectl.sim.spawn import assign_slots, spawn_positions
 from ldectl.sim.types import Observation
@@ -66,10 +66,9 @@ class StepResult:
 class World:
     """B environments of one scenario and formation.
 
-    ``scenario``: a fixed or random scenario spec; ``formation``: a formation
-    spec (N = its slot count); ``response_angle_deg``: direction change that
-    answers an obstacle encounter (SPEC §9: 30°); ``layout_tries``: rejection
-    sampling tries per obstacle of a random scenario.
+    ``scenario``: a fixed or random scenario spec (its ``metrics`` section says
+    how the episode metrics are measured, a random one's ``generator`` how
+    layouts are drawn); ``formation``: a formation spec (N = its slot count).
     """
 
     def __init__(
@@ -80,8 +79,6 @@ class World:
         *,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
-        response_angle_deg: float = 30.0,
-        layout_tries: int = MAX_TRIES,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs {num_envs} must be at least 1")
@@ -102,7 +99,6 @@ class World:
         self._hold_needed = max(episode.hold_steps, 1)
         self._end_when_held = episode.end_when_held
         self._v_max, self._v_min, self._box = drone.v_max, drone.v_min, drone.action_space == "box"
-        self._layout_tries = layout_tries
         self._nominal_slots = np.asarray(scenario.goal, dtype=np.float64) + formation.slot_offsets()
 
         # obstacles
@@ -169,7 +165,7 @@ class World:
         self._metrics = EpisodeRecorder(
             b, n, m,
             dt=self._dt, collision_distance=drone.collision_distance, body_radius=drone.body_radius,
-            power=PowerModel.from_spec(scenario.energy), response_angle_deg=response_angle_deg,
+            power=PowerModel.from_spec(scenario.energy), response_angle_deg=scenario.metrics.response_angle_deg,
             device=self._device, dtype=dtype,
         )
 
@@ -202,7 +198,7 @@ class World:
             length = np.linalg.norm(start - slots, axis=-1).mean(axis=1)
             length = np.where(length < _MIN_LENGTH_SCALE, 1.0, length)
         if isinstance(sc, RandomScenarioSpec):
-            drawn = [random_obstacles(sc, int(s), n, self._layout_tries) for s in seeds.tolist()]
+            drawn = [random_obstacles(sc, int(s), n) for s in seeds.tolist()]
             layout = ObstacleLayout.from_specs(drawn, self._m)
         else:
             fixed = self._fixed_layout

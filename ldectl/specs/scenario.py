@@ -205,6 +205,20 @@ class EpisodeSpec(SpecModel):
         return int(round(self.hold_time / self.dt))
 
 
+class MetricsSpec(SpecModel):
+    """How the per-episode metrics read a flight."""
+
+    response_angle_deg: float = Field(
+        default=30.0,
+        gt=0.0,
+        lt=180.0,
+        description=(
+            "An obstacle encounter is answered by the first velocity whose direction differs from the one before the "
+            "encounter by more than this many degrees (paper)."
+        ),
+    )
+
+
 class _WorldFields(VersionedSpec):
     """Fields every scenario kind has."""
 
@@ -221,6 +235,7 @@ class _WorldFields(VersionedSpec):
     )
     reward: RewardSpec = Field(default_factory=RewardSpec, description="Reward terms, weights and constants.")
     energy: EnergySpec = Field(default_factory=EnergySpec, description="Energy model for the energy metric.")
+    metrics: MetricsSpec = Field(default_factory=MetricsSpec, description="How the episode metrics are measured.")
 
     @model_validator(mode="after")
     def _goal_inside(self) -> _WorldFields:
@@ -277,6 +292,9 @@ class RandomObstaclesSpec(SpecModel):
     amplitude_min: float = Field(default=2.0, gt=0.0, description="Smallest harmonic amplitude / circle radius, metres.")
     amplitude_max: float = Field(default=8.0, gt=0.0, description="Largest harmonic amplitude / circle radius, metres.")
     turn_probability: float = Field(default=0.5, ge=0.0, le=1.0, description="Heading change probability of random walks.")
+    max_tries: int = Field(
+        default=100, ge=1, description="Candidate draws per obstacle; an obstacle with no valid draw is left out (ours)."
+    )
 
     @model_validator(mode="after")
     def _ranges(self) -> RandomObstaclesSpec:
