@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ldectl.sim.speed_limit import limit_speed
 from ldectl.sim.types import Observation
 
 _EPS = 1e-6
@@ -49,11 +50,6 @@ class ScenarioScales:
 
 def _norm(v: torch.Tensor) -> torch.Tensor:
     return v.norm(dim=-1, keepdim=True)
-
-
-def _limit_speed(v: torch.Tensor, v_max: float) -> torch.Tensor:
-    """Scale each velocity ``(..., 3)`` down to at most ``v_max`` (direction kept)."""
-    return v * (v_max / _norm(v).clamp_min(v_max))
 
 
 def _arrive(to_slot: torch.Tensor, scales: ScenarioScales) -> torch.Tensor:
@@ -130,7 +126,7 @@ class ApfController:
         velocity = _arrive(to_slot, s)
         velocity = velocity + self._obstacle_push(obs, to_slot)
         velocity = velocity + self._neighbour_push(obs)
-        return _limit_speed(velocity, s.v_max)[..., : s.action_dims]
+        return limit_speed(velocity, s.v_max)[..., : s.action_dims]
 
     def _obstacle_push(self, obs: Observation, to_slot: torch.Tensor) -> torch.Tensor:
         s, g = self.scales, self.gains

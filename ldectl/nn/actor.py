@@ -1,7 +1,8 @@
 """The shared actor and the policy (encoder + actor) that drones execute.
 
-``ActionSpace`` holds the action-space maths in one place: squashing the
-actor's raw output into the space and clipping noisy commands. ``Policy``
+``ActionSpace`` holds the action-space maths: squashing the actor's raw
+output into the space, and clipping noisy commands with the world's own law
+(:mod:`ldectl.sim.speed_limit`). ``Policy``
 is what an evaluation restores from a checkpoint: observation in, commanded
 velocity in m/s out, for any N and any neighbour/obstacle padding.
 """
@@ -16,6 +17,7 @@ import torch
 from torch import nn
 
 from ldectl.nn.mlp import mlp
+from ldectl.sim.speed_limit import limit_command
 from ldectl.sim.types import Observation
 from ldectl.specs.scenario import DroneSpec
 
@@ -51,11 +53,8 @@ class ActionSpace:
         return x * (self.v_max * torch.tanh(radius) / radius)
 
     def clip(self, actions: torch.Tensor) -> torch.Tensor:
-        """Limit commands ``(..., A)`` the way the world does: norm clip (ball) or per-axis clamp (box)."""
-        if self.kind == "box":
-            return actions.clamp(self.v_min, self.v_max)
-        speed = actions.norm(dim=-1, keepdim=True)
-        return actions * (self.v_max / speed.clamp_min(self.v_max))
+        """Limit commands ``(..., A)`` with the world's law: norm clip (ball) or per-axis clamp (box)."""
+        return limit_command(actions, self.kind, self.v_max, self.v_min)
 
 
 class Actor(nn.Module):

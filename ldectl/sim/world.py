@@ -33,6 +33,7 @@ from ldectl.sim.observe import Geometry, Measurer, ObservationBuilder, SensingCo
 from ldectl.sim.random_scenarios import random_obstacles
 from ldectl.sim.reward import RewardConfig, global_shares, reward_terms
 from ldectl.sim.spawn import assign_slots, spawn_positions
+from ldectl.sim.speed_limit import limit_command
 from ldectl.sim.types import Observation
 from ldectl.specs.checks import check_pair
 from ldectl.specs.formation import FormationSpec
@@ -98,7 +99,7 @@ class World:
         self._max_steps = episode.max_steps
         self._hold_needed = max(episode.hold_steps, 1)
         self._end_when_held = episode.end_when_held
-        self._v_max, self._v_min, self._box = drone.v_max, drone.v_min, drone.action_space == "box"
+        self._v_max, self._v_min, self._action_space = drone.v_max, drone.v_min, drone.action_space
         self._nominal_slots = np.asarray(scenario.goal, dtype=np.float64) + formation.slot_offsets()
 
         # obstacles
@@ -229,13 +230,6 @@ class World:
         self._all_ready = bool(self._ready.all())
 
     # ------------------------------------------------------------------ step
-    def _limit(self, actions: torch.Tensor) -> torch.Tensor:
-        """Commanded velocities (B, N, D) after the speed limit of the action space."""
-        if self._box:
-            return actions.clamp(self._v_min, self._v_max)
-        norm = torch.linalg.vector_norm(actions, dim=-1, keepdim=True)
-        return actions * (self._v_max / norm.clamp_min(self._v_max))
-
     def step(self, actions: torch.Tensor) -> StepResult:
         """Advance every environment by dt; ``actions`` (B, N, action_dims) commanded velocities in m/s."""
         expected = (self._b, self._n, self._action_dims)
@@ -243,7 +237,7 @@ class World:
             raise ValueError(f"actions have shape {tuple(actions.shape)}; expected {expected} (B, N, action_dims)")
         if not self._all_ready:
             raise RuntimeError("step() before reset(): call reset(seeds) first")
-        a = self._limit(actions.to(device=self._device, dtype=self._dtype))
+        a = limit_command(actions.to(device=self._device, dtype=self._dtype), self._action_space, self._v_max, self._v_min)
         if self._planar:
             self._vel[..., :2] = a
         else:
