@@ -182,13 +182,22 @@ def test_energy_stops_at_arrival() -> None:
     assert metrics(w)["energy_kj"] == pytest.approx(spec.power(4.0) * 2.5 / 1000.0)
 
 
-def test_power_model_matches_the_scalar_reference() -> None:
+def zeng_power(spec: EnergySpec, v: float, climb: float) -> float:
+    """Zeng, Xu and Zhang 2019, written out as published (a check independent of the cancellation-free form)."""
+    u_tip, v0 = spec.tip_speed, spec.hover_induced_velocity
+    blade = spec.blade_profile_power * (1.0 + 3.0 * v * v / u_tip**2)
+    induced = spec.induced_power * math.sqrt(math.sqrt(1.0 + v**4 / (4.0 * v0**4)) - v * v / (2.0 * v0 * v0))
+    parasite = 0.5 * spec.fuselage_drag_ratio * spec.air_density * spec.rotor_solidity * spec.rotor_area * v**3
+    return blade + induced + parasite + spec.weight * max(climb, 0.0)
+
+
+def test_power_model_matches_the_published_formula() -> None:
     spec = EnergySpec()
     model = PowerModel.from_spec(spec)
     v = torch.tensor([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [10.0, 0.0, -2.0], [0.0, 7.0, 1.5], [25.0, 0.0, 0.0]], dtype=F64)
-    got = model.power(v).tolist()
-    expect = [spec.power(math.hypot(x, y), z) for x, y, z in v.tolist()]
-    assert got == pytest.approx(expect, rel=1e-12)
+    expect = [zeng_power(spec, math.hypot(x, y), z) for x, y, z in v.tolist()]
+    assert model.power(v).tolist() == pytest.approx(expect, rel=1e-12)
+    assert [spec.power(math.hypot(x, y), z) for x, y, z in v.tolist()] == pytest.approx(expect, rel=1e-12)
 
 
 # --------------------------------------------------------------------------- response time

@@ -1,7 +1,8 @@
 """Propulsion power of a rotary-wing drone on tensors (SPEC §10, model ``zeng2019-2kg``).
 
-The vectorised twin of :meth:`ldectl.specs.scenario.EnergySpec.power`: the
-constants come from the spec; the world integrates ``power · dt`` per drone.
+The one implementation of the formula: its constants come from the spec,
+the world integrates ``power · dt`` per drone, and
+:meth:`ldectl.specs.scenario.EnergySpec.power` evaluates it for one speed.
 """
 
 from __future__ import annotations

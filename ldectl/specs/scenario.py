@@ -178,12 +178,17 @@ class EnergySpec(SpecModel):
         return math.sqrt(self.weight / (2.0 * self.air_density * self.rotor_area))
 
     def power(self, horizontal_speed: float, climb_rate: float = 0.0) -> float:
-        """P(V) in watts plus W·max(v_z, 0) for climbing (scalar reference version)."""
-        v, v0 = horizontal_speed, self.hover_induced_velocity
-        blade = self.blade_profile_power * (1.0 + 3.0 * v * v / self.tip_speed**2)
-        induced = self.induced_power * math.sqrt(math.sqrt(1.0 + v**4 / (4.0 * v0**4)) - v * v / (2.0 * v0 * v0))
-        parasite = 0.5 * self.fuselage_drag_ratio * self.air_density * self.rotor_solidity * self.rotor_area * v**3
-        return blade + induced + parasite + self.weight * max(climb_rate, 0.0)
+        """P(V) in watts plus W·max(v_z, 0) for climbing, for one speed.
+
+        The formula lives once, in :class:`ldectl.sim.energy.PowerModel` (the
+        world's tensors); this evaluates it in float64.
+        """
+        import torch
+
+        from ldectl.sim.energy import PowerModel
+
+        v = torch.tensor(horizontal_speed, dtype=torch.float64)
+        return float(PowerModel.from_spec(self).power_from(v * v, torch.tensor(climb_rate, dtype=torch.float64)))
 
 
 class EpisodeSpec(SpecModel):
