@@ -30,6 +30,7 @@ from ldectl.store.checkpoint import (
     save_checkpoint,
     unflatten_state,
 )
+from ldectl.store.durable import atomic_replace, atomic_write_text
 from ldectl.store.registry import RUN_ID_RE, Registry, Run
 
 SPEC = "algo: lde-maddpg\nscenario: s7\nformation: diamond-9\n"
@@ -97,6 +98,18 @@ def test_save_is_atomic_and_write_once(tmp_path: Path) -> None:
     _save(path, overwrite=True, spec_text="other")
     assert load_checkpoint(path).spec_text == "other"
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_atomic_write_replaces_whole_or_not_at_all(tmp_path: Path) -> None:
+    path = tmp_path / "manifest.json"
+    atomic_write_text(path, "old")
+    with pytest.raises(RuntimeError, match="crash"), atomic_replace(path) as tmp:
+        assert tmp.parent == tmp_path and tmp.name.endswith(".tmp")
+        tmp.write_text("half")
+        raise RuntimeError("crash")
+    assert path.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
+    atomic_write_text(path, "new")
+    assert path.read_text() == "new" and [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
 
 
 def test_save_refuses_bad_keys_and_attrs(tmp_path: Path) -> None:

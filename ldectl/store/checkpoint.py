@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -35,7 +34,7 @@ import torch
 
 import ldectl
 from ldectl.errors import CheckpointError
-from ldectl.store.durable import fsync_dir, fsync_file
+from ldectl.store.durable import atomic_replace
 
 FORMAT_NAME = "ldectl.checkpoint"
 FORMAT_VERSION = "1.0"
@@ -81,8 +80,9 @@ def save_checkpoint(
 ) -> str:
     """Write a checkpoint atomically and return its ``content_sha256``.
 
-    The file is written to ``<path>.h5.tmp`` beside the target, fsynced and then
-    renamed over ``path``, so a reader sees either no file or a whole one.
+    The file is written to a temporary file beside the target, fsynced and
+    then renamed over ``path`` (:func:`~ldectl.store.durable.atomic_replace`),
+    so a reader sees either no file or a whole one.
     Checkpoints are write-once: an existing ``path`` is refused unless
     ``overwrite`` is true. Tensors are copied to CPU; their dtype and shape
     round-trip exactly (bfloat16 is not supported).
@@ -103,27 +103,19 @@ def save_checkpoint(
     digest = _content_digest(root_attrs, arrays, spec_text, blob_texts)
     root_attrs["content_sha256"] = digest
 
-    tmp = path.with_suffix(".h5.tmp")
     path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        with _open_h5(tmp, "w") as f:
-            for name, value in root_attrs.items():
-                f.attrs[name] = value
-            tensor_group = f.create_group("tensors")
-            for key in sorted(arrays):
-                tensor_group.create_dataset(key, data=arrays[key])
-            text_dtype = h5py.string_dtype("utf-8")
-            f.create_dataset("spec", data=spec_text, dtype=text_dtype)
-            blob_group = f.create_group("json")
-            for name in sorted(blob_texts):
-                blob_group.create_dataset(name, data=blob_texts[name], dtype=text_dtype)
-            f.flush()
-        fsync_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
+    with atomic_replace(path) as tmp, _open_h5(tmp, "w") as f:
+        for name, value in root_attrs.items():
+            f.attrs[name] = value
+        tensor_group = f.create_group("tensors")
+        for key in sorted(arrays):
+            tensor_group.create_dataset(key, data=arrays[key])
+        text_dtype = h5py.string_dtype("utf-8")
+        f.create_dataset("spec", data=spec_text, dtype=text_dtype)
+        blob_group = f.create_group("json")
+        for name in sorted(blob_texts):
+            blob_group.create_dataset(name, data=blob_texts[name], dtype=text_dtype)
+        f.flush()
     return digest
 
 

@@ -38,7 +38,7 @@ from typing import Any, Literal
 
 import ldectl
 from ldectl.errors import CheckpointError, RunNotFoundError, UsageError
-from ldectl.store.durable import fsync_dir
+from ldectl.store.durable import atomic_write_text
 from ldectl.store.index import RunIndex
 
 logger = logging.getLogger(__name__)
@@ -134,7 +134,7 @@ class Registry:
                     "pass an empty directory or an existing registry to --registry",
                 )
             if create:
-                _atomic_write_text(marker, FORMAT_TEXT + "\n")
+                atomic_write_text(marker, FORMAT_TEXT + "\n")
         self._checked = True
         return self
 
@@ -210,7 +210,7 @@ class Registry:
             "spec_hash": hashlib.sha256(spec_text.encode()).hexdigest(),
             "ldectl_version": ldectl.__version__,
         }
-        _atomic_write_text(run_dir / "manifest.json", _dump_manifest(manifest))
+        atomic_write_text(run_dir / "manifest.json", _dump_manifest(manifest))
         self.index.upsert(manifest, _stamp(os.stat(run_dir / "manifest.json")))
         return Run(self, run_id, manifest)
 
@@ -389,7 +389,7 @@ class Run:
             manifest, _ = _read_manifest(self.manifest_path)
             change(manifest)
             manifest["updated_at"] = _iso(self.registry.clock())
-            _atomic_write_text(self.manifest_path, _dump_manifest(manifest))
+            atomic_write_text(self.manifest_path, _dump_manifest(manifest))
             stamp = _stamp(os.stat(self.manifest_path))
         self._manifest = manifest
         self.registry.index.upsert(manifest, stamp)
@@ -652,20 +652,6 @@ def _json_default(value: object) -> object:
 
 def _iso(moment: datetime) -> str:
     return moment.astimezone(timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fsync_dir(path.parent)
 
 
 def _write_once_text(path: Path, text: str) -> None:
