@@ -15,7 +15,7 @@ from ldectl.cli.main import app
 from ldectl.evaluation.runner import evaluate, read_eval_records, write_eval_records
 from ldectl.sim import AGGREGATE_NAMES, METRIC_KEYS
 from ldectl.sim.types import Observation
-from ldectl.specs import load_scenario
+from ldectl.specs import ExperimentSpec, load_scenario
 
 EPISODES = 16
 
@@ -120,6 +120,16 @@ def test_eval_scenario_and_random_together_is_a_usage_error() -> None:
     result = run("eval", "apf", "--scenario", "s1", "--random", "3")
     assert result.exit_code == 2
     assert result.stderr.startswith("Error: ") and "--random" in result.stderr
+
+
+def test_eval_help_quotes_the_defaults_of_the_experiment_spec() -> None:
+    spec = ExperimentSpec()
+    result = CliRunner().invoke(app, ["eval", "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    text = " ".join(result.output.split())
+    assert f"(default: {spec.training.eval_episodes})" in text
+    assert f"else {spec.scenario})" in text and f"else {spec.formation})" in text
+    assert f"[default: {spec.device}]" in text
 
 
 def test_eval_unknown_controller_exits_5() -> None:

@@ -10,7 +10,8 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import DeviceOption, JsonOption, emit_json, errors_to_exit, state
+from ldectl.specs.defaults import DEFAULT_DEVICE
 
 bench_app = typer.Typer(help="Measure simulator and training throughput.", no_args_is_help=True)
 
@@ -22,7 +23,7 @@ def bench_env_command(
     agents: Annotated[int, typer.Option("--agents", min=1, help="Drones per environment N (a grid formation).")] = 10,
     steps: Annotated[int, typer.Option("--steps", min=1, help="Timed steps (after a short warm-up).")] = 200,
     scenario: Annotated[str, typer.Option("--scenario", help="Scenario name or YAML path.")] = "s3",
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    device: DeviceOption = DEFAULT_DEVICE,
     json_output: JsonOption = False,
 ) -> None:
     """Time full World.step calls (dynamics, obstacles, observation, reward, metrics) with random actions."""

@@ -11,18 +11,18 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import JsonOption, SpecDeviceOption, emit_json, errors_to_exit, state
 
 
 def bench_train_command(
     ctx: typer.Context,
-    config: Annotated[Path | None, typer.Option("--config", help="Experiment YAML [default: the default experiment].")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="Experiment YAML (default: the default experiment).")] = None,
     algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
     frames: Annotated[int, typer.Option("--frames", min=1, help="Timed frames per loop measurement.")] = 6_000,
     updates: Annotated[int, typer.Option("--updates", min=1, help="Updates per --per-frames frames (second figure).")] = 100,
     per_frames: Annotated[int, typer.Option("--per-frames", min=1, help="Frames per --updates updates.")] = 6_000,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed single updates.")] = 10,
-    device: Annotated[str | None, typer.Option("--device", help="auto, cpu or cuda [default: the spec's].")] = None,
+    device: SpecDeviceOption = None,
     json_output: JsonOption = False,
 ) -> None:
     """Time the training loop at the spec's update ratio and at --updates/--per-frames, and one update."""

@@ -1,7 +1,9 @@
-"""Pieces every command shares: the option set, JSON output, and the error boundary.
+"""Pieces every command shares: the options, JSON output, and the error boundary.
 
 Commands stay thin: parse, call one library function inside :func:`errors_to_exit`,
-render with :func:`emit_json` or a rich table on stderr/stdout.
+render with :func:`emit_json` or a rich table on stderr/stdout. An option that
+several commands take with one meaning is defined here once, and its help
+quotes the default from where the default lives (a spec model, the registry).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -20,11 +23,56 @@ from rich.console import Console
 
 from ldectl.cli.exit_codes import ExitCode, exit_code_for
 from ldectl.errors import LdectlError
+from ldectl.specs.defaults import DEFAULT_EVAL_EPISODES, DEFAULT_FORMATION, DEFAULT_SCENARIO, DEVICE_CHOICES
+from ldectl.specs.experiment import ExperimentSpec
+from ldectl.store.registry import DEFAULT_REGISTRY_DIR, REGISTRY_ENV_VAR
 
 SCHEMA_VERSION = 1
 
+_DEVICES = f"{', '.join(DEVICE_CHOICES[:-1])} or {DEVICE_CHOICES[-1]}"
+_DEVICE_MEANING = ExperimentSpec.model_fields["device"].description
+
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout and nothing else.")]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")]
+RegistryOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--registry", help=f"Registry folder (default: ${REGISTRY_ENV_VAR}, else ./{DEFAULT_REGISTRY_DIR}).", show_default=False
+    ),
+]
+DeviceOption = Annotated[str, typer.Option("--device", help=f"{_DEVICES}. {_DEVICE_MEANING}")]  # default: DEFAULT_DEVICE
+# --device as an override of the experiment spec's `device`: None keeps the spec's
+SpecDeviceOption = Annotated[
+    str | None,
+    typer.Option("--device", help=f"{_DEVICES} (default: the spec's). {_DEVICE_MEANING}", show_default=False),
+]
+ScenarioOption = Annotated[
+    str | None,
+    typer.Option(
+        "--scenario", help=f"Scenario name or YAML path (default: the run's, else {DEFAULT_SCENARIO}).", show_default=False
+    ),
+]
+FormationOption = Annotated[
+    str | None,
+    typer.Option(
+        "--formation", help=f"Formation name or YAML path (default: the run's, else {DEFAULT_FORMATION}).", show_default=False
+    ),
+]
+RandomOption = Annotated[
+    int | None,
+    typer.Option(
+        "--random", min=1, help="Fly N seeded random scenarios (one episode each) instead of --scenario.", show_default=False
+    ),
+]
+EpisodesOption = Annotated[
+    int | None,
+    typer.Option(
+        "--episodes", min=1, help=f"Episodes per policy, flown as one batch (default: {DEFAULT_EVAL_EPISODES}).",
+        show_default=False,
+    ),
+]
+EpisodeSeedOption = Annotated[int, typer.Option("--seed", min=0, help="Seed of the first episode; episode i uses seed + i.")]
+CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="Which checkpoint of a run to fly: best or last.")]
 
 
 @dataclass

@@ -7,12 +7,20 @@ from typing import Annotated
 
 import typer
 
-from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, state
-
-RegistryOption = Annotated[
-    Path | None,
-    typer.Option("--registry", help="Registry folder (default: $LDECTL_REGISTRY, else ./registry).", show_default=False),
-]
+from ldectl.cli.common import (
+    CheckpointOption,
+    DeviceOption,
+    EpisodeSeedOption,
+    EpisodesOption,
+    JsonOption,
+    QuietOption,
+    RandomOption,
+    RegistryOption,
+    emit_json,
+    errors_to_exit,
+    state,
+)
+from ldectl.specs.defaults import DEFAULT_DEVICE, DEFAULT_FORMATION, DEFAULT_SCENARIO
 
 
 def compare_command(
@@ -25,22 +33,24 @@ def compare_command(
         str | None,
         typer.Option(
             "--scenario",
-            help="Scenario name or YAML path, or `all-paper` for s1-s8 (default: the runs' common scenario, else s7).",
+            help=(
+                "Scenario name or YAML path, or `all-paper` for s1-s8 (default: the runs' common scenario, "
+                f"else {DEFAULT_SCENARIO})."
+            ),
             show_default=False,
         ),
     ] = None,
-    random: Annotated[
-        int | None, typer.Option("--random", min=1, help="N random scenarios instead of --scenario.", show_default=False)
-    ] = None,
+    random: RandomOption = None,
     formation: Annotated[
         str | None,
-        typer.Option("--formation", help="Formation name or YAML path (default: the runs' common formation, else diamond-9).",
-                     show_default=False),
+        typer.Option(
+            "--formation",
+            help=f"Formation name or YAML path (default: the runs' common formation, else {DEFAULT_FORMATION}).",
+            show_default=False,
+        ),
     ] = None,
-    episodes: Annotated[
-        int | None, typer.Option("--episodes", min=1, help="Episodes per entry (default 100).", show_default=False)
-    ] = None,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the first episode (episode i uses seed + i).")] = 0,
+    episodes: EpisodesOption = None,
+    seed: EpisodeSeedOption = 0,
     baseline: Annotated[
         str | None, typer.Option("--baseline", help="Entry to pair every other entry against.", show_default=False)
     ] = None,
@@ -51,8 +61,8 @@ def compare_command(
     ] = None,
     per_seed: Annotated[bool, typer.Option("--per-seed", help="Also show each run of a seed group.")] = False,
     plot: Annotated[Path | None, typer.Option("--plot", help="Write grouped CI bars to this PNG.", show_default=False)] = None,
-    checkpoint: Annotated[str, typer.Option("--checkpoint", help="Which checkpoint of each run to fly: best or last.")] = "best",
-    device: Annotated[str, typer.Option("--device", help="Where the worlds run: auto, cpu or cuda.")] = "auto",
+    checkpoint: CheckpointOption = "best",
+    device: DeviceOption = DEFAULT_DEVICE,
     registry: RegistryOption = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,

@@ -8,43 +8,39 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, state
-
-DeviceOption = Annotated[str, typer.Option("--device", help="Where the world runs: auto, cpu or cuda.")]
+from ldectl.cli.common import (
+    CheckpointOption,
+    DeviceOption,
+    EpisodeSeedOption,
+    EpisodesOption,
+    FormationOption,
+    JsonOption,
+    QuietOption,
+    RandomOption,
+    RegistryOption,
+    ScenarioOption,
+    emit_json,
+    errors_to_exit,
+    state,
+)
+from ldectl.specs.defaults import DEFAULT_DEVICE
 
 
 def eval_command(
     ctx: typer.Context,
     name: Annotated[str, typer.Argument(metavar="RUN_ID|CONTROLLER", help="A run id or a controller (straight, apf).")],
-    scenario: Annotated[
-        str | None,
-        typer.Option("--scenario", help="Scenario name or YAML path [default: s7, as train].", show_default=False),
-    ] = None,
-    random: Annotated[
-        int | None,
-        typer.Option("--random", min=1, help="Fly N seeded random scenarios (N episodes) instead of --scenario.",
-                     show_default=False),
-    ] = None,
-    formation: Annotated[
-        str | None,
-        typer.Option("--formation", help="Formation name or YAML path [default: diamond-9, as train].", show_default=False),
-    ] = None,
-    episodes: Annotated[
-        int | None, typer.Option("--episodes", min=1, help="Episodes, run as one batch [default: 100].", show_default=False)
-    ] = None,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the first episode; episode i uses seed + i.")] = 0,
+    scenario: ScenarioOption = None,
+    random: RandomOption = None,
+    formation: FormationOption = None,
+    episodes: EpisodesOption = None,
+    seed: EpisodeSeedOption = 0,
     save_trajectories: Annotated[
         Path | None,
         typer.Option("--save-trajectories", help="Write every step of every episode to this HDF5 file.", show_default=False),
     ] = None,
-    device: DeviceOption = "auto",
-    registry: Annotated[
-        Path | None, typer.Option("--registry", help="Registry of trained runs [default: $LDECTL_REGISTRY, else ./registry].",
-                                  show_default=False)
-    ] = None,
-    checkpoint: Annotated[
-        str, typer.Option("--checkpoint", help="Which checkpoint of a run to fly: best or last.")
-    ] = "best",
+    device: DeviceOption = DEFAULT_DEVICE,
+    registry: RegistryOption = None,
+    checkpoint: CheckpointOption = "best",
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:

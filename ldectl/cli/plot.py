@@ -7,7 +7,17 @@ from typing import Annotated
 
 import typer
 
-from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import (
+    DeviceOption,
+    FormationOption,
+    JsonOption,
+    RegistryOption,
+    ScenarioOption,
+    emit_json,
+    errors_to_exit,
+    state,
+)
+from ldectl.specs.defaults import DEFAULT_DEVICE
 
 plot_app = typer.Typer(
     help="Figures: training curves, flight trajectories, comparison bars (needs matplotlib, the `plot` extra of ldectl).",
@@ -15,10 +25,6 @@ plot_app = typer.Typer(
 )
 
 OutOption = Annotated[Path, typer.Option("--out", help="PNG file to write.", show_default=False)]
-RegistryOption = Annotated[
-    Path | None,
-    typer.Option("--registry", help="Registry folder (default: $LDECTL_REGISTRY, else ./registry).", show_default=False),
-]
 
 
 def _done(ctx: typer.Context, json_output: bool, written: dict) -> None:
@@ -59,15 +65,13 @@ def trajectory(
     ctx: typer.Context,
     entry: Annotated[str, typer.Argument(metavar="RUN|CONTROLLER", help="Run id, label or controller name.")],
     out: OutOption,
-    scenario: Annotated[str | None, typer.Option("--scenario", help="Scenario (default: the run's, else s7).",
-                                                 show_default=False)] = None,
-    formation: Annotated[str | None, typer.Option("--formation", help="Formation (default: the run's, else diamond-9).",
-                                                  show_default=False)] = None,
+    scenario: ScenarioOption = None,
+    formation: FormationOption = None,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the episode to fly.")] = 0,
     view: Annotated[str, typer.Option("--view", help="top, side (vertical plane start→goal) or 3d.")] = "3d",
     gif: Annotated[bool, typer.Option("--gif", help="Also write an animation next to --out (same name, .gif).")] = False,
     frames: Annotated[int, typer.Option("--frames", help="Frames of the animation (evenly spaced in time).")] = 80,
-    device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    device: DeviceOption = DEFAULT_DEVICE,
     registry: RegistryOption = None,
     json_output: JsonOption = False,
 ) -> None:

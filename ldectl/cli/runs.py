@@ -9,12 +9,8 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import JsonOption, RegistryOption, emit_json, errors_to_exit, state
 
-RegistryOption = Annotated[
-    Path | None,
-    typer.Option("--registry", help="Registry folder (default: $LDECTL_REGISTRY, else ./registry).", show_default=False),
-]
 RunArgument = Annotated[str, typer.Argument(help="Run id, or the run's unique --name label.")]
 
 # The manifest fields `runs list` shows, in order.

@@ -15,9 +15,9 @@ from typing import Annotated, Any
 
 import typer
 
-from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, fail, state
+from ldectl.cli.common import JsonOption, QuietOption, RegistryOption, SpecDeviceOption, emit_json, errors_to_exit, fail, state
 from ldectl.cli.exit_codes import ExitCode
-from ldectl.cli.runs import RegistryOption
+from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 
 
 @contextmanager
@@ -75,13 +75,21 @@ class RichProgress:
 def train_command(
     ctx: typer.Context,
     config: Annotated[Path | None, typer.Option("--config", help="Experiment YAML; flags override its fields.")] = None,
-    scenario: Annotated[str | None, typer.Option("--scenario", help="Shipped scenario name or YAML path.")] = None,
-    formation: Annotated[str | None, typer.Option("--formation", help="Shipped formation name or YAML path.")] = None,
+    scenario: Annotated[
+        str | None,
+        typer.Option("--scenario", help=f"Shipped scenario name or YAML path (default: the config's, else {DEFAULT_SCENARIO}).",
+                     show_default=False),
+    ] = None,
+    formation: Annotated[
+        str | None,
+        typer.Option("--formation", help=f"Shipped formation name or YAML path (default: the config's, else {DEFAULT_FORMATION}).",
+                     show_default=False),
+    ] = None,
     algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
     seed: Annotated[int | None, typer.Option("--seed", min=0, help="Experiment seed.")] = None,
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Budget in frames (with --resume: the new total).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", min=1, help="Budget in finished episodes.")] = None,
-    device: Annotated[str | None, typer.Option("--device", help="auto, cpu or cuda.")] = None,
+    device: SpecDeviceOption = None,
     registry: RegistryOption = None,
     name: Annotated[str | None, typer.Option("--name", help="Label for the run ([A-Za-z0-9._-], not a path).")] = None,
     preset: Annotated[str | None, typer.Option("--preset", help="Named hyperparameter set: paper (table 2).")] = None,
@@ -89,7 +97,7 @@ def train_command(
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    """Train a policy; with no arguments, LDE-MADDPG on s7 with diamond-9."""
+    """Train a policy into the registry (the command's help is :data:`TRAIN_HELP`)."""
     from ldectl.errors import UsageError
     from ldectl.specs.experiment import BudgetSpec
     from ldectl.store.registry import Registry
@@ -130,5 +138,8 @@ def train_command(
                    f"continue with `ldectl train --resume {result.run_id}`", ExitCode.INTERRUPTED)
 
 
+TRAIN_HELP = f"Train a policy; with no arguments, LDE-MADDPG on {DEFAULT_SCENARIO} with {DEFAULT_FORMATION}."
+
+
 def register(app: typer.Typer) -> None:
-    app.command("train")(train_command)
+    app.command("train", help=TRAIN_HELP)(train_command)

@@ -61,13 +61,15 @@ _REGISTRY_ENTRIES = frozenset(
 )
 _IMMUTABLE_KEYS = frozenset({"schema_version", "run_id", "created_at", "run_key", "spec_hash"})
 _FIX_LIST = "list runs with `ldectl runs list`"
+REGISTRY_ENV_VAR = "LDECTL_REGISTRY"  # names the registry folder when set
+DEFAULT_REGISTRY_DIR = "registry"  # the registry folder otherwise, relative to the working directory
 
 
 def default_registry_root(environ: Mapping[str, str] | None = None) -> Path:
     """``$LDECTL_REGISTRY`` if set and non-empty, else ``./registry``."""
     env = os.environ if environ is None else environ
-    value = env.get("LDECTL_REGISTRY", "").strip()
-    return Path(value).expanduser() if value else Path("registry")
+    value = env.get(REGISTRY_ENV_VAR, "").strip()
+    return Path(value).expanduser() if value else Path(DEFAULT_REGISTRY_DIR)
 
 
 def new_run_id(now: datetime) -> str:
