@@ -17,6 +17,7 @@ import torch
 
 from ldectl.sim.speed_limit import limit_speed
 from ldectl.sim.types import Observation
+from ldectl.specs.scenario import ScenarioSpec
 
 _EPS = 1e-6
 
@@ -35,7 +36,7 @@ class ScenarioScales:
     collision_distance: float
 
     @classmethod
-    def from_scenario(cls, scenario) -> ScenarioScales:  # type: ignore[no-untyped-def]
+    def from_scenario(cls, scenario: ScenarioSpec) -> ScenarioScales:
         return cls(
             position_scale=scenario.observation.position_scale,
             velocity_scale=scenario.observation.velocity_scale,
@@ -72,7 +73,7 @@ class StraightController:
 
     name = "straight"
 
-    def __init__(self, scenario) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, scenario: ScenarioSpec) -> None:
         self.scales = ScenarioScales.from_scenario(scenario)
 
     def __call__(self, obs: Observation) -> torch.Tensor:
@@ -116,7 +117,7 @@ class ApfController:
 
     name = "apf"
 
-    def __init__(self, scenario, gains: ApfGains | None = None) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, scenario: ScenarioSpec, gains: ApfGains | None = None) -> None:
         self.scales = ScenarioScales.from_scenario(scenario)
         self.gains = gains or ApfGains()
 

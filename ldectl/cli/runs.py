@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from ldectl.cli.common import JsonOption, RegistryOption, emit_json, errors_to_exit, state
+from ldectl.store.registry import Registry
 
 RunArgument = Annotated[str, typer.Argument(help="Run id, or the run's unique --name label.")]
 
@@ -19,9 +20,7 @@ LIST_FIELDS = ("run_id", "name", "algo", "scenario", "formation", "seed", "statu
 runs_app = typer.Typer(help="List, show, remove and reindex training runs.", no_args_is_help=True)
 
 
-def _registry(root: Path | None, *, must_exist: bool = True):  # type: ignore[no-untyped-def]
-    from ldectl.store.registry import Registry
-
+def _registry(root: Path | None, *, must_exist: bool = True) -> Registry:
     registry = Registry(root)
     if must_exist or registry.root.exists():
         registry.open(create=False)

@@ -27,7 +27,7 @@ from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 SEED_LIMIT = 2**31 - 1
 
 
-def world_info(world: Any, index: slice | np.ndarray | int, rewards: torch.Tensor | None) -> dict[str, np.ndarray]:
+def world_info(world: World, index: slice | np.ndarray | int, rewards: torch.Tensor | None) -> dict[str, np.ndarray]:
     """The per-step ``info`` arrays of the envs picked by ``index`` (numpy, float32 / bool).
 
     Keys: ``positions``, ``velocities``, ``slot_targets`` (.., N, 3),
