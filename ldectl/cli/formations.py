@@ -9,9 +9,12 @@ import typer
 from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
 from ldectl.cli.spec_views import PlotOption, print_formation, table
 from ldectl.specs import describe
+from ldectl.specs.defaults import DEFAULT_FORMATION
 
 formations_app = typer.Typer(help="List the shipped formations; show one's slots.", no_args_is_help=True)
-RefArgument = Annotated[str, typer.Argument(metavar="NAME|PATH", help="A shipped formation name (diamond-9) or a YAML file.")]
+RefArgument = Annotated[
+    str, typer.Argument(metavar="NAME|PATH", help=f"A shipped formation name ({DEFAULT_FORMATION}) or a YAML file.")
+]
 
 
 @formations_app.command("list")

@@ -9,9 +9,12 @@ import typer
 from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
 from ldectl.cli.spec_views import PlotOption, print_scenario, table
 from ldectl.specs import describe
+from ldectl.specs.defaults import DEFAULT_SCENARIO
 
 scenarios_app = typer.Typer(help="List the shipped scenarios; show one's obstacles and resolved values.", no_args_is_help=True)
-RefArgument = Annotated[str, typer.Argument(metavar="NAME|PATH", help="A shipped scenario name (s7) or a YAML file.")]
+RefArgument = Annotated[
+    str, typer.Argument(metavar="NAME|PATH", help=f"A shipped scenario name ({DEFAULT_SCENARIO}) or a YAML file.")
+]
 
 
 @scenarios_app.command("list")
