@@ -3,7 +3,7 @@
 Both run B environments of N agents on the same device with random actions and
 no policy; each figure is timed after a short warm-up and finished environments
 are not reset (stepping them costs the same). ldectl steps everything a training
-loop pays for (dynamics, obstacle motion, observation, reward, SPEC §9 metric
+loop pays for (dynamics, obstacle motion, observation, reward, docs/metrics.md metric
 accumulators); VMAS steps its physics engine, lidar and rewards.
 
     python benchmarks/bench_env_vs_vmas.py                      # 64x10, 1024x10, 4096x10 on the CPU

@@ -1,4 +1,4 @@
-"""Observations (SPEC §6): sensing membership at the radius, obstacles by surface, scaling, order, masks."""
+"""Observations (docs/task.md#sensing-and-observations): sensing membership at the radius, obstacles by surface, scaling, order, masks."""
 
 from __future__ import annotations
 
@@ -122,7 +122,7 @@ def test_more_neighbour_slots_than_drones() -> None:
 
 
 def reference(world: World) -> dict[str, torch.Tensor]:
-    """A slow, obvious implementation of SPEC §6 to compare against."""
+    """A slow, obvious implementation of docs/task.md#sensing-and-observations to compare against."""
     pos, vel = world.positions, world.velocities
     opos, ovel, orad, omask = world.obstacle_positions, world.obstacle_velocities, world.obstacle_radius, world.obstacle_mask
     spec = world.scenario

@@ -1,4 +1,4 @@
-"""The reward of SPEC §7 term by term, with hand-computed values, and the ablation presets."""
+"""The reward of docs/task.md#reward term by term, with hand-computed values, and the ablation presets."""
 
 from __future__ import annotations
 

@@ -444,7 +444,7 @@ def test_critic_lookahead_parts_are_given_once() -> None:
 
 
 def test_gat_maddpg_has_no_local_reward_choice() -> None:
-    # No local critic: the replay keeps SPEC §7's r_i, and `own` is refused rather than silently unused.
+    # No local critic: the replay keeps the task's r_i (docs/task.md#reward), and `own` is refused rather than silently unused.
     from pydantic import ValidationError
 
     assert ExperimentSpec.model_validate({"algorithm": {"kind": "gat-maddpg"}}).algorithm.local_reward == "shared"

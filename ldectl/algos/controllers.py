@@ -1,4 +1,4 @@
-"""Classical, non-learning controllers: ``straight`` and ``apf`` (SPEC §12).
+"""Classical, non-learning controllers: ``straight`` and ``apf`` (docs/learners.md).
 
 A controller is a policy like any trained one: a callable on a batched
 ``Observation`` that returns velocity commands ``(B, N, action_dims)`` in m/s.
@@ -15,7 +15,9 @@ from dataclasses import dataclass
 
 import torch
 
+from ldectl.sim.speed_limit import limit_speed
 from ldectl.sim.types import Observation
+from ldectl.specs.scenario import ScenarioSpec
 
 _EPS = 1e-6
 
@@ -34,7 +36,7 @@ class ScenarioScales:
     collision_distance: float
 
     @classmethod
-    def from_scenario(cls, scenario) -> ScenarioScales:  # type: ignore[no-untyped-def]
+    def from_scenario(cls, scenario: ScenarioSpec) -> ScenarioScales:
         return cls(
             position_scale=scenario.observation.position_scale,
             velocity_scale=scenario.observation.velocity_scale,
@@ -49,11 +51,6 @@ class ScenarioScales:
 
 def _norm(v: torch.Tensor) -> torch.Tensor:
     return v.norm(dim=-1, keepdim=True)
-
-
-def _limit_speed(v: torch.Tensor, v_max: float) -> torch.Tensor:
-    """Scale each velocity ``(..., 3)`` down to at most ``v_max`` (direction kept)."""
-    return v * (v_max / _norm(v).clamp_min(v_max))
 
 
 def _arrive(to_slot: torch.Tensor, scales: ScenarioScales) -> torch.Tensor:
@@ -72,11 +69,11 @@ def _to_slot(obs: Observation, scales: ScenarioScales) -> torch.Tensor:
 
 
 class StraightController:
-    """Straight to the slot at full speed, no avoidance (SPEC §12): the floor for time and energy."""
+    """Straight to the slot at full speed, no avoidance (docs/learners.md): the floor for time and energy."""
 
     name = "straight"
 
-    def __init__(self, scenario) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, scenario: ScenarioSpec) -> None:
         self.scales = ScenarioScales.from_scenario(scenario)
 
     def __call__(self, obs: Observation) -> torch.Tensor:
@@ -120,7 +117,7 @@ class ApfController:
 
     name = "apf"
 
-    def __init__(self, scenario, gains: ApfGains | None = None) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, scenario: ScenarioSpec, gains: ApfGains | None = None) -> None:
         self.scales = ScenarioScales.from_scenario(scenario)
         self.gains = gains or ApfGains()
 
@@ -130,7 +127,7 @@ class ApfController:
         velocity = _arrive(to_slot, s)
         velocity = velocity + self._obstacle_push(obs, to_slot)
         velocity = velocity + self._neighbour_push(obs)
-        return _limit_speed(velocity, s.v_max)[..., : s.action_dims]
+        return limit_speed(velocity, s.v_max)[..., : s.action_dims]
 
     def _obstacle_push(self, obs: Observation, to_slot: torch.Tensor) -> torch.Tensor:
         s, g = self.scales, self.gains

@@ -1,10 +1,10 @@
-"""One update shared by LDE-MADDPG, GAT-MADDPG and MADDPG (paper §III, SPEC §11–12).
+"""One update shared by LDE-MADDPG, GAT-MADDPG and MADDPG (paper §III, docs/learners.md).
 
 ``MaddpgFamily`` owns the networks, their targets and optimisers, and the
 update; the trainer owns collection, exploration schedules and replay.
 
 Networks. By default (``shared_encoder``, ours) one encoder produces the z_i
-that both the actor and the critics read, as SPEC §11 writes μ(z_i) and
+that both the actor and the critics read, as docs/learners.md#lde-maddpg writes μ(z_i) and
 Q_g(z_1:N, a_1:N) over the same embeddings. The encoder learns from the
 critic loss only; the actor reads detached embeddings, so the actor loss
 moves the actor head alone. One encoder pass on o and one target pass on o′
@@ -49,7 +49,7 @@ exactly the gradient of Q_g(z, μ(o_1), …, μ(o_N)) + β·Σ_i Q_l,i(z_i, μ(o
   actor loss = −mean_batch[Q_g + β·Σ_i Q_l,i].
 Dividing the local sum by N would turn β into β/N; dividing the whole loss by
 N only rescales a gradient that Adam normalises anyway, so neither is done.
-Because the team reward is the mean of the r_i (SPEC §7), ∂Q_g/∂a_i carries
+Because the team reward is the mean of the r_i (docs/task.md#reward), ∂Q_g/∂a_i carries
 about 1/N of drone i's own return while Q_l,i carries all of it: at β = 0.3
 and N = 9 the local critic is the larger signal for a drone's own safety,
 in keeping with the role the paper gives it; tune β in the spec.

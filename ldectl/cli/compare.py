@@ -7,15 +7,23 @@ from typing import Annotated
 
 import typer
 
-from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import (
+    CheckpointOption,
+    DeviceOption,
+    EpisodeSeedOption,
+    EpisodesOption,
+    JsonOption,
+    QuietOption,
+    RandomOption,
+    RegistryOption,
+    emit_json,
+    errors_to_exit,
+    state,
+)
 from ldectl.report import require_matplotlib
 from ldectl.report.bars import plot_compare_bars
+from ldectl.specs.defaults import DEFAULT_DEVICE, DEFAULT_FORMATION, DEFAULT_SCENARIO
 from ldectl.store.registry import Registry
-
-RegistryOption = Annotated[
-    Path | None,
-    typer.Option("--registry", help="Registry folder (default: $LDECTL_REGISTRY, else ./registry).", show_default=False),
-]
 
 
 def compare_command(
@@ -28,22 +36,24 @@ def compare_command(
         str | None,
         typer.Option(
             "--scenario",
-            help="Scenario name or YAML path, or `all-paper` for s1-s8 (default: the runs' common scenario, else s7).",
+            help=(
+                "Scenario name or YAML path, or `all-paper` for s1-s8 (default: the runs' common scenario, "
+                f"else {DEFAULT_SCENARIO})."
+            ),
             show_default=False,
         ),
     ] = None,
-    random: Annotated[
-        int | None, typer.Option("--random", min=1, help="N random scenarios instead of --scenario.", show_default=False)
-    ] = None,
+    random: RandomOption = None,
     formation: Annotated[
         str | None,
-        typer.Option("--formation", help="Formation name or YAML path (default: the runs' common formation, else diamond-9).",
-                     show_default=False),
+        typer.Option(
+            "--formation",
+            help=f"Formation name or YAML path (default: the runs' common formation, else {DEFAULT_FORMATION}).",
+            show_default=False,
+        ),
     ] = None,
-    episodes: Annotated[
-        int | None, typer.Option("--episodes", min=1, help="Episodes per entry (default 100).", show_default=False)
-    ] = None,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="Seed of the first episode (episode i uses seed + i).")] = 0,
+    episodes: EpisodesOption = None,
+    seed: EpisodeSeedOption = 0,
     baseline: Annotated[
         str | None, typer.Option("--baseline", help="Entry to pair every other entry against.", show_default=False)
     ] = None,
@@ -54,13 +64,13 @@ def compare_command(
     ] = None,
     per_seed: Annotated[bool, typer.Option("--per-seed", help="Also show each run of a seed group.")] = False,
     plot: Annotated[Path | None, typer.Option("--plot", help="Write grouped CI bars to this PNG.", show_default=False)] = None,
-    checkpoint: Annotated[str, typer.Option("--checkpoint", help="Which checkpoint of each run to fly: best or last.")] = "best",
-    device: Annotated[str, typer.Option("--device", help="Where the worlds run: auto, cpu or cuda.")] = "auto",
+    checkpoint: CheckpointOption = "best",
+    device: DeviceOption = DEFAULT_DEVICE,
     registry: RegistryOption = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
-    """Evaluate every entry on the same episodes and tabulate SPEC §9 metrics with 95% CIs."""
+    """Evaluate every entry on the same episodes and tabulate docs/metrics.md metrics with 95% CIs."""
     # The comparison library and the tables load scipy.stats: imported when the command runs, not at CLI start-up.
     from ldectl.evaluation.compare import CompareRequest, RunnerBackend, run_compare, validate_metrics
     from ldectl.report.tables import render_compare

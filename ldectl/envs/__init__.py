@@ -17,10 +17,12 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import gymnasium
+from pydantic import BaseModel
 
 from ldectl.envs.swarm_env import SwarmEnv
 from ldectl.envs.vector import SwarmVectorEnv
 from ldectl.sim.device import resolve_device
+from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 from ldectl.specs.resolve import apply_overrides, resolve_pair
 
 if TYPE_CHECKING:
@@ -37,7 +39,9 @@ if ENV_ID not in gymnasium.registry:
     )
 
 
-def parallel_env(scenario: Any = "s7", formation: Any = "diamond-9", **kwargs: Any) -> SwarmParallelEnv:
+def parallel_env(
+    scenario: str | BaseModel = DEFAULT_SCENARIO, formation: str | BaseModel = DEFAULT_FORMATION, **kwargs: Any
+) -> SwarmParallelEnv:
     """A PettingZoo ``ParallelEnv`` of one swarm (agents ``drone_0`` …); needs the ``pettingzoo`` extra."""
     try:
         from ldectl.envs.parallel import SwarmParallelEnv

@@ -1,6 +1,6 @@
 """Gymnasium spaces for the swarm and the conversions from ``Observation`` tensors.
 
-One drone's observation is five arrays (SPEC §6): its own features, the K
+One drone's observation is five arrays (docs/task.md#sensing-and-observations): its own features, the K
 nearest neighbours, their mask, the M nearest obstacles and their mask. The
 single-swarm env exposes them as a ``Dict`` of float32 boxes with a leading
 drone axis; the PettingZoo env flattens one drone's five arrays into one vector

@@ -22,12 +22,13 @@ from pydantic import BaseModel
 from ldectl.envs import spaces as sw_spaces
 from ldectl.sim import World
 from ldectl.sim.device import resolve_device
+from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 from ldectl.specs.resolve import resolve_pair
 
 SEED_LIMIT = 2**31 - 1
 
 
-def world_info(world: Any, index: slice | np.ndarray | int, rewards: torch.Tensor | None) -> dict[str, np.ndarray]:
+def world_info(world: World, index: slice | np.ndarray | int, rewards: torch.Tensor | None) -> dict[str, np.ndarray]:
     """The per-step ``info`` arrays of the envs picked by ``index`` (numpy, float32 / bool).
 
     Keys: ``positions``, ``velocities``, ``slot_targets`` (.., N, 3),
@@ -63,8 +64,8 @@ class SwarmEnv(gym.Env):
     """A single swarm flying one scenario in one formation.
 
     Args:
-        scenario: shipped name (``"s7"``), YAML path or a scenario model.
-        formation: shipped name (``"diamond-9"``), YAML path or a formation model.
+        scenario: shipped name, YAML path or a scenario model (default: the default experiment's).
+        formation: shipped name, YAML path or a formation model (default: the default experiment's).
         device: torch device of the world (``"cpu"``, ``"cuda"`` or ``"auto"``).
         overrides: scenario fields to change; dotted keys reach nested fields.
         **fields: more scenario overrides given as keywords (``goal=(50, 50, 100)``).
@@ -74,8 +75,8 @@ class SwarmEnv(gym.Env):
 
     def __init__(
         self,
-        scenario: str | BaseModel = "s7",
-        formation: str | BaseModel = "diamond-9",
+        scenario: str | BaseModel = DEFAULT_SCENARIO,
+        formation: str | BaseModel = DEFAULT_FORMATION,
         *,
         device: str | torch.device = "cpu",
         overrides: dict[str, Any] | None = None,

@@ -26,13 +26,12 @@ from ldectl.sim import World
 from ldectl.sim.device import resolve_device
 from ldectl.sim.types import Observation
 from ldectl.specs import ExperimentSpec, load_scenario
+from ldectl.specs.defaults import DEFAULT_EVAL_EPISODES, DEFAULT_FORMATION, DEFAULT_SCENARIO
 from ldectl.specs.resolve import spec_from_text
 from ldectl.store.checkpoint import TRAINING_CHECKPOINT, Checkpoint, join_state, load_checkpoint
 from ldectl.store.registry import Registry, Run
 
-DEFAULT_SCENARIO: str = ExperimentSpec.model_fields["scenario"].default
-DEFAULT_FORMATION: str = ExperimentSpec.model_fields["formation"].default
-DEFAULT_EPISODES = 100
+DEFAULT_EPISODES = DEFAULT_EVAL_EPISODES
 RANDOM_SCENARIO = "random"
 
 

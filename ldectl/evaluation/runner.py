@@ -33,6 +33,7 @@ from ldectl.sim import World
 from ldectl.sim.device import resolve_device
 from ldectl.sim.metrics import AGGREGATE_NAMES
 from ldectl.sim.types import Observation
+from ldectl.specs.defaults import DEFAULT_EVAL_EPISODES
 from ldectl.specs.loading import spec_label
 from ldectl.specs.resolve import resolve_pair
 
@@ -56,7 +57,7 @@ class EvalResult:
 
     ``records`` maps each per-episode key of the world (``collision_rate``,
     ``episode_collision``, …, ``steps``, ``seed``) to an array ``(episodes,)``;
-    ``metrics`` maps each aggregate key of SPEC §9 (``episode_collision_rate``,
+    ``metrics`` maps each aggregate key of docs/metrics.md (``episode_collision_rate``,
     ``mission_success_rate``, …) to ``{"mean", "std", "ci95", "n"}``.
     """
 
@@ -73,7 +74,7 @@ class EvalResult:
     device: str = "cpu"
 
     def to_json(self) -> dict[str, Any]:
-        """The ``eval`` JSON object of DESIGN.md (without ``schema_version``, which ``emit_json`` adds)."""
+        """The ``eval`` JSON object of docs/cli.md (without ``schema_version``, which ``emit_json`` adds)."""
         return {
             "run_id": self.run_id,
             "policy": self.policy,
@@ -88,7 +89,7 @@ class EvalResult:
 
 
 def summarize_records(records: dict[str, np.ndarray]) -> dict[str, dict[str, Any]]:
-    """Aggregate every per-episode metric under its SPEC §9 name (``steps`` and ``seed`` are not metrics)."""
+    """Aggregate every per-episode metric under its docs/metrics.md name (``steps`` and ``seed`` are not metrics)."""
     out: dict[str, dict[str, Any]] = {}
     for key, values in records.items():
         if key in ("steps", "seed"):
@@ -112,7 +113,7 @@ def evaluate(
     policy: Policy,
     scenario: str | BaseModel,
     formation: str | BaseModel,
-    episodes: int = 100,
+    episodes: int = DEFAULT_EVAL_EPISODES,
     seed: int = 0,
     *,
     device: str | torch.device = "cpu",

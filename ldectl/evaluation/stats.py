@@ -1,4 +1,4 @@
-"""Aggregate statistics for per-episode and per-seed metrics (SPEC §9).
+"""Aggregate statistics for per-episode and per-seed metrics (docs/metrics.md).
 
 This module owns how evaluation numbers are summarised: mean, sample std and a
 95 % percentile-bootstrap confidence interval per metric; paired comparisons of
@@ -63,7 +63,7 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "boundary_violation_rate": False,
     "episode_reward": True,
 }
-"""For each SPEC §9 metric key (plus ``episode_reward``): True if larger is better."""
+"""For each docs/metrics.md metric key (plus ``episode_reward``): True if larger is better."""
 
 Statistic = Callable[..., Any]
 """A reduction called as ``stat(x, axis=-1)``: ``(..., n) -> (...)``, e.g. ``np.mean``."""

@@ -1,8 +1,8 @@
 """Neural networks of the MADDPG family: observation encoders, the shared actor, critics.
 
 - :mod:`ldectl.nn.encoders`: ``GATEncoder`` (graph attention over the
-  neighbourhood, obstacle attention pooling, self MLP; SPEC §11) and
-  ``MLPEncoder`` (the padded flat observation of plain MADDPG, SPEC §12).
+  neighbourhood, obstacle attention pooling, self MLP; docs/learners.md#lde-maddpg) and
+  ``MLPEncoder`` (the padded flat observation of plain MADDPG, docs/learners.md).
 - :mod:`ldectl.nn.actor`: ``ActionSpace`` (ball/box maths), ``Actor`` and
   ``Policy`` (encoder + actor: what an evaluation checkpoint restores).
 - :mod:`ldectl.nn.critics`: ``SetCritic`` and ``ConcatCritic`` (global),

@@ -31,7 +31,7 @@ def slot_lookahead(
 ) -> torch.Tensor:
     """Each drone's slot offset one step ahead under its command, coded for a critic: (B, N, 4).
 
-    Under first-order dynamics (SPEC §2) the next offset is exactly
+    Under first-order dynamics (docs/task.md#drones) the next offset is exactly
     y = x − dt·a, with x the slot offset; in units of ``position_scale`` the
     features are the fine copy g·y / max(1, ‖g·y‖) (as the encoder codes x)
     and log(1 + ‖y‖). A critic that reads them can rank "this command lands
@@ -124,7 +124,7 @@ def _joined(actions: torch.Tensor, action_scale: float, extra: torch.Tensor | No
 
 
 class SetCritic(nn.Module):
-    """Permutation-invariant global critic for any N (ours, the default, SPEC §11).
+    """Permutation-invariant global critic for any N (ours, the default, docs/learners.md#lde-maddpg).
 
     Q_g = ρ(mean_i φ([z_i, a_i / v_max])), φ the first hidden layer shared by
     all drones, ρ the remaining hidden layers and a scalar output.

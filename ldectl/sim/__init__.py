@@ -1,8 +1,8 @@
-"""Batched torch simulator of drone swarms flying to a formation among moving spheres (SPEC §1–10).
+"""Batched torch simulator of drone swarms flying to a formation among moving spheres (docs/task.md, docs/metrics.md, docs/energy.md).
 
 ``World`` holds B environments as tensors with a leading environment dimension
 and steps them together; observations follow :mod:`ldectl.sim.types`; metrics
-follow SPEC §9 (:data:`METRIC_KEYS`).
+follow docs/metrics.md (:data:`METRIC_KEYS`).
 """
 
 from ldectl.sim.metrics import AGGREGATE_NAMES, METRIC_KEYS, RECORD_KEYS

@@ -1,4 +1,4 @@
-"""Per-episode metrics of SPEC §9, accumulated inside the batched step.
+"""Per-episode metrics of docs/metrics.md, accumulated inside the batched step.
 
 :class:`EpisodeRecorder` keeps one set of accumulators per environment
 (tensors with the environment dimension last, like the step's
@@ -7,7 +7,7 @@ the step has already computed (distances, velocities, rewards), so metrics
 cost a few element-wise operations per step and no host synchronisation.
 :meth:`EpisodeRecorder.finished` turns them into per-episode values.
 
-Conventions (ours where SPEC §9 is silent):
+Conventions (ours where docs/metrics.md is silent):
 
 - Metrics cover the states after each step (t = dt, 2·dt, …); the spawn state
   is not a collision or an encounter.
@@ -35,7 +35,7 @@ import torch
 from ldectl.sim.energy import PowerModel
 from ldectl.sim.observe import Geometry
 
-# Per-episode keys, SPEC §9 (in that order); `steps` and `seed` come along in every record.
+# Per-episode keys, docs/metrics.md (in that order); `steps` and `seed` come along in every record.
 METRIC_KEYS: tuple[str, ...] = (
     "collision_rate",
     "drone_collision_rate",

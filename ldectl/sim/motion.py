@@ -1,4 +1,4 @@
-"""Obstacle motion, batched: the five motion kinds of SPEC §4 as one formula.
+"""Obstacle motion, batched: the five motion kinds of docs/task.md#obstacles as one formula.
 
 Every obstacle's centre is written as
 

@@ -1,4 +1,4 @@
-"""Geometry of one state and the observation built from it (SPEC §6).
+"""Geometry of one state and the observation built from it (docs/task.md#sensing-and-observations).
 
 :class:`Measurer` computes, once per step, every distance the step needs — drone–
 drone squared distances, the nearest neighbours, drone–obstacle centre and

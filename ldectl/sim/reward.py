@@ -1,4 +1,4 @@
-"""The per-drone reward of SPEC §7 (paper eq. 24–29), term by term.
+"""The per-drone reward of docs/task.md#reward (paper eq. 24–29), term by term.
 
 r_i = w_g·r_global + w_c·r_col,i + w_o·r_obs,i + w_b·r_bnd,i + w_t·r_arr,i:
 

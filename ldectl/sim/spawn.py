@@ -1,4 +1,4 @@
-"""Where an episode starts: the jittered spawn grid and the slot each drone flies to (SPEC §2–3).
+"""Where an episode starts: the jittered spawn grid and the slot each drone flies to (docs/task.md#drones).
 
 Runs at reset on the CPU in float64 (a per-environment loop is fine here: it is
 not the step). Jitter comes from the stateless hash, so a seed gives the same
@@ -34,7 +34,7 @@ def spawn_positions(spawn: SpawnSpec, num_agents: int, seeds: torch.Tensor) -> n
 def assign_slots(start: np.ndarray, slots: np.ndarray, method: str, planar: bool) -> np.ndarray:
     """Slot target of each drone ``(k, N, 3)`` for start points ``(k, N, 3)`` and slots ``(N, 3)``.
 
-    ``hungarian`` minimises the total squared distance per environment (SPEC §3,
+    ``hungarian`` minimises the total squared distance per environment (docs/task.md#formations,
     ours); ``fixed`` sends drone i to slot i. Planar worlds match on x, y only:
     their drones never fly the altitude difference.
     """

@@ -18,7 +18,7 @@ OBSTACLE_DIM = 7  # p_k - p_i (3), v_k (3), r_k (1)
 
 @dataclass
 class Observation:
-    """What every drone sees, scaled for the network (SPEC §6).
+    """What every drone sees, scaled for the network (docs/task.md#sensing-and-observations).
 
     Relative positions and radii are divided by ``observation.position_scale``,
     velocities by ``observation.velocity_scale``. Padded entries are zero and

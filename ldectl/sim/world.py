@@ -30,9 +30,10 @@ from ldectl.sim.hashing import check_seeds
 from ldectl.sim.metrics import EpisodeRecorder
 from ldectl.sim.motion import ObstacleField, ObstacleLayout
 from ldectl.sim.observe import Geometry, Measurer, ObservationBuilder, SensingConfig, planes
-from ldectl.sim.random_scenarios import MAX_TRIES, random_obstacles
+from ldectl.sim.random_scenarios import random_obstacles
 from ldectl.sim.reward import RewardConfig, global_shares, reward_terms
 from ldectl.sim.spawn import assign_slots, spawn_positions
+from ldectl.sim.speed_limit import limit_command
 from ldectl.sim.types import Observation
 from ldectl.specs.checks import check_pair
 from ldectl.specs.formation import FormationSpec
@@ -48,7 +49,7 @@ class StepResult:
     - ``obs``: the observation of the new state
     - ``reward`` (B, N): per-drone reward (sum of ``terms``); ``team_reward`` (B,): its mean over drones
     - ``done`` (B,) bool: the episode ended with this step; ``truncated`` (B,) bool: ended by T_max
-    - ``terms``: each reward term of SPEC §7, weighted, (B, N); zeros when disabled
+    - ``terms``: each reward term of docs/task.md#reward, weighted, (B, N); zeros when disabled
     - ``credit_reward`` (B, N): ``reward`` with the shared global term replaced by the drone's own share of
       it, w_g·‖p_i − slot_i‖/L without the 1/N mean; over the drones it sums to the same total (the
       per-drone credit a local critic can learn from, ours)
@@ -66,10 +67,9 @@ class StepResult:
 class World:
     """B environments of one scenario and formation.
 
-    ``scenario``: a fixed or random scenario spec; ``formation``: a formation
-    spec (N = its slot count); ``response_angle_deg``: direction change that
-    answers an obstacle encounter (SPEC §9: 30°); ``layout_tries``: rejection
-    sampling tries per obstacle of a random scenario.
+    ``scenario``: a fixed or random scenario spec (its ``metrics`` section says
+    how the episode metrics are measured, a random one's ``generator`` how
+    layouts are drawn); ``formation``: a formation spec (N = its slot count).
     """
 
     def __init__(
@@ -80,8 +80,6 @@ class World:
         *,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
-        response_angle_deg: float = 30.0,
-        layout_tries: int = MAX_TRIES,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs {num_envs} must be at least 1")
@@ -101,8 +99,7 @@ class World:
         self._max_steps = episode.max_steps
         self._hold_needed = max(episode.hold_steps, 1)
         self._end_when_held = episode.end_when_held
-        self._v_max, self._v_min, self._box = drone.v_max, drone.v_min, drone.action_space == "box"
-        self._layout_tries = layout_tries
+        self._v_max, self._v_min, self._action_space = drone.v_max, drone.v_min, drone.action_space
         self._nominal_slots = np.asarray(scenario.goal, dtype=np.float64) + formation.slot_offsets()
 
         # obstacles
@@ -169,7 +166,7 @@ class World:
         self._metrics = EpisodeRecorder(
             b, n, m,
             dt=self._dt, collision_distance=drone.collision_distance, body_radius=drone.body_radius,
-            power=PowerModel.from_spec(scenario.energy), response_angle_deg=response_angle_deg,
+            power=PowerModel.from_spec(scenario.energy), response_angle_deg=scenario.metrics.response_angle_deg,
             device=self._device, dtype=dtype,
         )
 
@@ -202,7 +199,7 @@ class World:
             length = np.linalg.norm(start - slots, axis=-1).mean(axis=1)
             length = np.where(length < _MIN_LENGTH_SCALE, 1.0, length)
         if isinstance(sc, RandomScenarioSpec):
-            drawn = [random_obstacles(sc, int(s), n, self._layout_tries) for s in seeds.tolist()]
+            drawn = [random_obstacles(sc, int(s), n) for s in seeds.tolist()]
             layout = ObstacleLayout.from_specs(drawn, self._m)
         else:
             fixed = self._fixed_layout
@@ -233,13 +230,6 @@ class World:
         self._all_ready = bool(self._ready.all())
 
     # ------------------------------------------------------------------ step
-    def _limit(self, actions: torch.Tensor) -> torch.Tensor:
-        """Commanded velocities (B, N, D) after the speed limit of the action space."""
-        if self._box:
-            return actions.clamp(self._v_min, self._v_max)
-        norm = torch.linalg.vector_norm(actions, dim=-1, keepdim=True)
-        return actions * (self._v_max / norm.clamp_min(self._v_max))
-
     def step(self, actions: torch.Tensor) -> StepResult:
         """Advance every environment by dt; ``actions`` (B, N, action_dims) commanded velocities in m/s."""
         expected = (self._b, self._n, self._action_dims)
@@ -247,7 +237,7 @@ class World:
             raise ValueError(f"actions have shape {tuple(actions.shape)}; expected {expected} (B, N, action_dims)")
         if not self._all_ready:
             raise RuntimeError("step() before reset(): call reset(seeds) first")
-        a = self._limit(actions.to(device=self._device, dtype=self._dtype))
+        a = limit_command(actions.to(device=self._device, dtype=self._dtype), self._action_space, self._v_max, self._v_min)
         if self._planar:
             self._vel[..., :2] = a
         else:
@@ -317,7 +307,7 @@ class World:
 
     # ------------------------------------------------------------------ metrics
     def finished_metrics(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Per-episode metrics (SPEC §9) of the environments where ``mask`` (B,) is True, in env order:
+        """Per-episode metrics (docs/metrics.md) of the environments where ``mask`` (B,) is True, in env order:
         each key of :data:`ldectl.sim.metrics.RECORD_KEYS` → (k,) tensor."""
         mask = torch.as_tensor(mask, device=self._device).to(torch.bool).reshape(-1)
         if mask.numel() != self._b:

@@ -1,6 +1,6 @@
 """Declarative specs: pydantic models for formations, scenarios and experiments, YAML loading and name lookup.
 
-Every default number of the task lives in one of these models (see SPEC.md);
+Every default number of the task lives in one of these models (see docs/README.md);
 shipped YAML files in ``ldectl/library`` are instances of them.
 """
 

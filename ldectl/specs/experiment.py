@@ -24,7 +24,7 @@ class ShapingSpec(SpecModel):
     the optimal policies of the task unchanged, while the immediate reward now
     says which step brings a drone closer, instead of leaving that to the
     bootstrapped value. The environment reward, the metrics and every reported
-    reward are SPEC §7's, unshaped.
+    reward are the task's (docs/task.md#reward), unshaped.
     """
 
     far_gain: float = Field(
@@ -121,7 +121,7 @@ class LdeMaddpgSpec(_OffPolicySpec):
         default="own",
         description=(
             "Reward r_i the local critic learns from: `own` replaces the shared global term by the drone's own share "
-            "w_g·‖p_i − slot_i‖/L (the drone totals are unchanged), `shared` keeps SPEC §7's r_i with the 1/N mean (ours)."
+            "w_g·‖p_i − slot_i‖/L (the drone totals are unchanged), `shared` keeps the task's r_i (docs/task.md#reward) with the 1/N mean (ours)."
         ),
     )
 
@@ -133,7 +133,7 @@ class GatMaddpgSpec(LdeMaddpgSpec):
     beta: float = Field(default=0.0, ge=0.0, le=0.0, description="No local critic: β is 0.")
     lam: float = Field(default=0.0, ge=0.0, le=0.0, description="No local critic: λ is 0.")
     local_reward: Literal["shared"] = Field(  # type: ignore[assignment]
-        default="shared", description="No local critic: the replay keeps SPEC §7's r_i."
+        default="shared", description="No local critic: the replay keeps the task's r_i (docs/task.md#reward)."
     )
 
 

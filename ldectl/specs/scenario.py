@@ -2,7 +2,7 @@
 
 Two kinds share every world field: ``fixed`` scenarios list their obstacles
 (the paper's s1–s8 and our s9); ``random`` scenarios draw 1–4 moving obstacles
-in the corridor between spawn and goal from a seed (SPEC §5).
+in the corridor between spawn and goal from a seed (docs/task.md#scenarios).
 """
 
 from __future__ import annotations
@@ -178,12 +178,17 @@ class EnergySpec(SpecModel):
         return math.sqrt(self.weight / (2.0 * self.air_density * self.rotor_area))
 
     def power(self, horizontal_speed: float, climb_rate: float = 0.0) -> float:
-        """P(V) in watts plus W·max(v_z, 0) for climbing (scalar reference version)."""
-        v, v0 = horizontal_speed, self.hover_induced_velocity
-        blade = self.blade_profile_power * (1.0 + 3.0 * v * v / self.tip_speed**2)
-        induced = self.induced_power * math.sqrt(math.sqrt(1.0 + v**4 / (4.0 * v0**4)) - v * v / (2.0 * v0 * v0))
-        parasite = 0.5 * self.fuselage_drag_ratio * self.air_density * self.rotor_solidity * self.rotor_area * v**3
-        return blade + induced + parasite + self.weight * max(climb_rate, 0.0)
+        """P(V) in watts plus W·max(v_z, 0) for climbing, for one speed.
+
+        The formula lives once, in :class:`ldectl.sim.energy.PowerModel` (the
+        world's tensors); this evaluates it in float64.
+        """
+        import torch
+
+        from ldectl.sim.energy import PowerModel
+
+        v = torch.tensor(horizontal_speed, dtype=torch.float64)
+        return float(PowerModel.from_spec(self).power_from(v * v, torch.tensor(climb_rate, dtype=torch.float64)))
 
 
 class EpisodeSpec(SpecModel):
@@ -205,6 +210,20 @@ class EpisodeSpec(SpecModel):
         return int(round(self.hold_time / self.dt))
 
 
+class MetricsSpec(SpecModel):
+    """How the per-episode metrics read a flight."""
+
+    response_angle_deg: float = Field(
+        default=30.0,
+        gt=0.0,
+        lt=180.0,
+        description=(
+            "An obstacle encounter is answered by the first velocity whose direction differs from the one before the "
+            "encounter by more than this many degrees (paper)."
+        ),
+    )
+
+
 class _WorldFields(VersionedSpec):
     """Fields every scenario kind has."""
 
@@ -221,6 +240,7 @@ class _WorldFields(VersionedSpec):
     )
     reward: RewardSpec = Field(default_factory=RewardSpec, description="Reward terms, weights and constants.")
     energy: EnergySpec = Field(default_factory=EnergySpec, description="Energy model for the energy metric.")
+    metrics: MetricsSpec = Field(default_factory=MetricsSpec, description="How the episode metrics are measured.")
 
     @model_validator(mode="after")
     def _goal_inside(self) -> _WorldFields:
@@ -260,7 +280,7 @@ class FixedScenarioSpec(_WorldFields):
 
 
 class RandomObstaclesSpec(SpecModel):
-    """Parameters of the random-scenario generator (SPEC §5)."""
+    """Parameters of the random-scenario generator (docs/task.md#scenarios)."""
 
     count_min: int = Field(default=1, ge=0, le=64, description="Fewest obstacles per scenario.")
     count_max: int = Field(default=4, ge=0, le=64, description="Most obstacles per scenario.")
@@ -277,6 +297,9 @@ class RandomObstaclesSpec(SpecModel):
     amplitude_min: float = Field(default=2.0, gt=0.0, description="Smallest harmonic amplitude / circle radius, metres.")
     amplitude_max: float = Field(default=8.0, gt=0.0, description="Largest harmonic amplitude / circle radius, metres.")
     turn_probability: float = Field(default=0.5, ge=0.0, le=1.0, description="Heading change probability of random walks.")
+    max_tries: int = Field(
+        default=100, ge=1, description="Candidate draws per obstacle; an obstacle with no valid draw is left out (ours)."
+    )
 
     @model_validator(mode="after")
     def _ranges(self) -> RandomObstaclesSpec:

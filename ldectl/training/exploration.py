@@ -1,6 +1,6 @@
 """Exploration during collection: the decaying Gaussian noise schedule and warm-up actions.
 
-The paper is silent on exploration (SPEC §11); ours is Gaussian noise on the
+The paper is silent on exploration (docs/learners.md#lde-maddpg); ours is Gaussian noise on the
 commanded velocity whose standard deviation decays linearly in frames from
 ``noise_start`` to ``noise_end`` (both fractions of v_max; the learner's
 ``act`` adds it and clips to the action space), and, for the first

@@ -29,7 +29,7 @@ Every function returns plain JSON-ready dicts (the ``compare --json`` shape,
 
 ``--scenario all-paper`` gives ``{"formation", "episodes", "seed", "entries":
 [entry...], "scenarios": {"s1": <the object above>, ..., "s8": ...}}``.
-Metric keys are SPEC §9's aggregate names plus ``episode_reward``; a metric
+Metric keys are the aggregate names of docs/metrics.md plus ``episode_reward``; a metric
 undefined in an episode (flight time of a failed one) is left out of its
 ``n``, and ``mean``/``std``/``ci95`` are ``null`` when it is never defined.
 """

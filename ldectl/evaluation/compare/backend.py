@@ -32,6 +32,7 @@ from ldectl.errors import LdectlError, UsageError
 from ldectl.evaluation.compare.entries import Entry
 from ldectl.evaluation.compare.episode_sets import EpisodeSet
 from ldectl.specs.loading import load_formation, load_scenario
+from ldectl.store.registry import Registry, Run
 
 logger = logging.getLogger(__name__)
 
@@ -59,7 +60,7 @@ class Backend(Protocol):
 
     def controller_names(self) -> Sequence[str]: ...
 
-    def checkpoint_key(self, run: Any) -> dict[str, Any]: ...
+    def checkpoint_key(self, run: Run) -> dict[str, Any]: ...
 
     def identity(self, episode_set: EpisodeSet) -> dict[str, Any]: ...
 
@@ -67,7 +68,7 @@ class Backend(Protocol):
 
     def store(self, entry: Entry, episode_set: EpisodeSet, result: Any) -> str: ...
 
-    def load(self, run: Any, meta: Mapping[str, Any]) -> dict[str, np.ndarray]: ...
+    def load(self, run: Run, meta: Mapping[str, Any]) -> dict[str, np.ndarray]: ...
 
 
 # ----------------------------------------------------------------------------
@@ -75,7 +76,7 @@ class Backend(Protocol):
 
 
 def find_stored_eval(
-    run: Any,
+    run: Run,
     episode_set: EpisodeSet,
     checkpoint: Mapping[str, Any] | None = None,
     identity: Mapping[str, Any] | None = None,
@@ -158,13 +159,13 @@ def _result(entry: Entry, records: dict[str, np.ndarray], policy: str, eval_id: 
 class RunnerBackend:
     """The real backend: ``ldectl.evaluation.policies`` evaluates, the run's ``evals/`` folder stores.
 
-    Per-episode records come back under SPEC §9's aggregate names
+    Per-episode records come back under the aggregate names of docs/metrics.md
     (``episode_collision`` → ``episode_collision_rate``, ``mission_success`` →
     ``mission_success_rate``); the world's ``steps`` record is not a metric and
     its ``seed`` record becomes the entry's episode seeds.
     """
 
-    def __init__(self, registry: Any = None, device: str = "auto", checkpoint: str = "best") -> None:
+    def __init__(self, registry: Registry | Path | str | None = None, device: str = "auto", checkpoint: str = "best") -> None:
         if checkpoint not in ("best", "last"):
             raise UsageError(f"checkpoint {checkpoint!r} is neither best nor last", "--checkpoint", "pass best or last")
         self.registry = registry
@@ -177,7 +178,7 @@ class RunnerBackend:
 
         return tuple(controller_names())
 
-    def checkpoint_key(self, run: Any) -> dict[str, Any]:
+    def checkpoint_key(self, run: Run) -> dict[str, Any]:
         """Which checkpoint an evaluation of ``run`` flies now: the pointer and the file it names."""
         path = run.resolve_checkpoint(self.checkpoint)
         return {"checkpoint": self.checkpoint, "checkpoint_file": f"checkpoints/{path.name}"}
@@ -221,7 +222,7 @@ class RunnerBackend:
         entry.run.record_eval(eval_id, path, meta)
         return eval_id
 
-    def load(self, run: Any, meta: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    def load(self, run: Run, meta: Mapping[str, Any]) -> dict[str, np.ndarray]:
         from ldectl.evaluation.runner import read_eval_records
 
         _, records = read_eval_records(run.dir / str(meta["path"]))

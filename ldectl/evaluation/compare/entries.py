@@ -10,10 +10,9 @@ from __future__ import annotations
 
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 from ldectl.errors import UsageError
-from ldectl.store.registry import RUN_ID_RE, Registry
+from ldectl.store.registry import RUN_ID_RE, Registry, Run
 
 
 @dataclass
@@ -24,7 +23,7 @@ class Entry:
     """What the user typed (run id, label or controller name)."""
     policy: str
     """The controller name, or the run's algorithm."""
-    run: Any = None
+    run: Run | None = None
     """The :class:`ldectl.store.registry.Run`, for a trained run."""
 
     @property

@@ -9,7 +9,7 @@
   baseline) over the common episodes, a paired bootstrap CI and the
   probability of improvement in the metric's direction.
 
-Metric keys are SPEC §9's aggregate names plus ``episode_reward``, in the
+Metric keys are the aggregate names of docs/metrics.md plus ``episode_reward``, in the
 order of ``stats.HIGHER_IS_BETTER`` (:func:`metric_order`).
 """
 
@@ -26,7 +26,7 @@ from ldectl.evaluation.stats import HIGHER_IS_BETTER, N_BOOT, paired_difference,
 
 
 def validate_metrics(metrics: Sequence[str] | None) -> list[str] | None:
-    """``metrics`` if each is a SPEC §9 key (or ``episode_reward``), else UsageError naming the valid ones."""
+    """``metrics`` if each is a docs/metrics.md key (or ``episode_reward``), else UsageError naming the valid ones."""
     if not metrics:
         return None
     unknown = [m for m in metrics if m not in HIGHER_IS_BETTER]
@@ -36,7 +36,7 @@ def validate_metrics(metrics: Sequence[str] | None) -> list[str] | None:
 
 
 def metric_order(keys: Sequence[str] | set[str]) -> list[str]:
-    """SPEC §9 order (the ``HIGHER_IS_BETTER`` table) first, then any other keys sorted."""
+    """docs/metrics.md order (the ``HIGHER_IS_BETTER`` table) first, then any other keys sorted."""
     known = [k for k in HIGHER_IS_BETTER if k in keys]
     return known + sorted(k for k in keys if k not in HIGHER_IS_BETTER)
 

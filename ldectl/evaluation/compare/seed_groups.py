@@ -16,6 +16,8 @@ from typing import Any
 
 import yaml
 
+from ldectl.store.registry import Run
+
 logger = logging.getLogger(__name__)
 
 # Spec fields that do not make two runs different experiments: the seed is
@@ -24,7 +26,7 @@ logger = logging.getLogger(__name__)
 _SEED_GROUP_IGNORED_FIELDS = ("seed", "name", "device")
 
 
-def seed_group_key(run: Any) -> str | None:
+def seed_group_key(run: Run) -> str | None:
     """What two runs must share to be seeds of one experiment, or None if unknown.
 
     The algorithm, scenario and formation from the manifest plus the stored
