@@ -11,13 +11,13 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, SpecDeviceOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import AlgoOption, JsonOption, SpecDeviceOption, emit_json, errors_to_exit, state
 
 
 def bench_train_command(
     ctx: typer.Context,
     config: Annotated[Path | None, typer.Option("--config", help="Experiment YAML (default: the default experiment).")] = None,
-    algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
+    algo: AlgoOption = None,
     frames: Annotated[int, typer.Option("--frames", min=1, help="Timed frames per loop measurement.")] = 6_000,
     updates: Annotated[int, typer.Option("--updates", min=1, help="Updates per --per-frames frames (second figure).")] = 100,
     per_frames: Annotated[int, typer.Option("--per-frames", min=1, help="Frames per --updates updates.")] = 6_000,

@@ -24,7 +24,7 @@ from rich.console import Console
 from ldectl.cli.exit_codes import ExitCode, exit_code_for
 from ldectl.errors import LdectlError
 from ldectl.specs.defaults import DEFAULT_EVAL_EPISODES, DEFAULT_FORMATION, DEFAULT_SCENARIO, DEVICE_CHOICES
-from ldectl.specs.experiment import ExperimentSpec
+from ldectl.specs.experiment import ALGORITHM_NAMES, ExperimentSpec
 from ldectl.store.registry import DEFAULT_REGISTRY_DIR, REGISTRY_ENV_VAR
 
 SCHEMA_VERSION = 1
@@ -72,6 +72,11 @@ EpisodesOption = Annotated[
     ),
 ]
 EpisodeSeedOption = Annotated[int, typer.Option("--seed", min=0, help="Seed of the first episode; episode i uses seed + i.")]
+AlgoOption = Annotated[
+    str | None,
+    typer.Option("--algo", help=f"Learner: {', '.join(ALGORITHM_NAMES)} (default: the experiment's, "
+                 f"{ExperimentSpec().algorithm.kind})."),
+]
 CheckpointOption = Annotated[str, typer.Option("--checkpoint", help="Which checkpoint of a run to fly: best or last.")]
 
 

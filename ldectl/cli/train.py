@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ldectl.cli.common import JsonOption, QuietOption, RegistryOption, SpecDeviceOption, emit_json, errors_to_exit, fail, state
+from ldectl.cli.common import AlgoOption, JsonOption, QuietOption, RegistryOption, SpecDeviceOption, emit_json, errors_to_exit, fail, state
 from ldectl.cli.exit_codes import ExitCode
 from ldectl.specs.defaults import DEFAULT_FORMATION, DEFAULT_SCENARIO
 
@@ -85,7 +85,7 @@ def train_command(
         typer.Option("--formation", help=f"Shipped formation name or YAML path (default: the config's, else {DEFAULT_FORMATION}).",
                      show_default=False),
     ] = None,
-    algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
+    algo: AlgoOption = None,
     seed: Annotated[int | None, typer.Option("--seed", min=0, help="Experiment seed.")] = None,
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Budget in frames (with --resume: the new total).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", min=1, help="Budget in finished episodes.")] = None,
