@@ -99,6 +99,20 @@ def test_flags_override_the_config_and_preset_paper_is_table_2(tmp_path):
     assert resolve_experiment(config, TrainOverrides(preset="paper", steps=500)).budget == BudgetSpec(steps=500)
 
 
+def test_preset_paper_switches_off_every_departure_of_ours(tmp_path):
+    default = resolve_experiment(None, TrainOverrides())
+    a = default.algorithm
+    assert (a.local_reward, a.global_critic, a.target_noise > 0, bool(a.critic_lookahead)) == ("own", "set", True, True)
+    paper = resolve_experiment(None, TrainOverrides(preset="paper")).algorithm
+    assert (paper.local_reward, paper.global_critic, paper.own_velocity) == ("shared", "concat", True)
+    assert (paper.shaping.far_gain, paper.shaping.near_gain, paper.target_noise, paper.critic_lookahead) == (0.0, 0.0, 0.0, [])
+    assert (paper.action_penalty, paper.max_grad_norm) == (0.0, None)
+    training = resolve_experiment(None, TrainOverrides(preset="paper")).training
+    assert (training.num_envs, training.updates_per_step, training.random_action_prob) == (1, 1.0, 0.0)
+    gat = resolve_experiment(None, TrainOverrides(algo="gat-maddpg", preset="paper")).algorithm
+    assert (gat.kind, gat.beta, gat.lam, gat.global_critic) == ("gat-maddpg", 0.0, 0.0, "concat")
+
+
 def test_eval_seeds_never_reach_training_seeds():
     with pytest.raises(ValueError, match="train_seed_offset"):
         ExperimentSpec.model_validate({"training": {"eval_seed": 2**40 - 4, "eval_episodes": 8}})
