@@ -14,7 +14,6 @@ from ldectl.errors import SpecError
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import validation_error
 
-
 PAPER_TABLE_2 = {"batch_size": 512, "gamma": 0.95, "tau": 0.01, "lr_actor": 1e-4, "lr_critic": 1e-3, "buffer_size": 1_000_000}
 """The paper's table 2 hyperparameters."""
 
