@@ -152,7 +152,7 @@ def test_the_replay_holds_the_reward_the_local_critic_is_told_to_learn_from(loca
 
 def test_checkpoint_round_trip_restores_the_whole_trainer(tmp_path):
     registry = Registry(tmp_path / "reg")
-    result = train(tiny_spec(steps=800, checkpoint_every=400), registry=registry)
+    result = train(tiny_spec(steps=800, checkpoint_every=400, keep_replay=True), registry=registry)
     run = registry.get(result.run_id)
     checkpoint = load_checkpoint(run.resolve_checkpoint("last"))
     assert checkpoint.attrs["format"] == "ldectl.checkpoint" and checkpoint.attrs["step"] == 800

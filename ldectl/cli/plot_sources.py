@@ -1,8 +1,9 @@
 """Where the figures of ``ldectl plot`` get their data: runs' training logs and one flown episode.
 
 ``ldectl.report`` only draws; this module gathers what it draws.
-``plot curves`` reads each run's ``metrics.jsonl`` and groups the runs that
-differ only by seed (:func:`training_curve_lines`). ``plot trajectory``
+``plot curves`` reads each run's training records (``metrics.jsonl``, or
+``metrics.h5``), honouring resume markers, and groups the runs that differ
+only by seed (:func:`training_curve_lines`). ``plot trajectory``
 flies one episode of a controller or a run, records it to a trajectory file
 and reads it back as a :class:`~ldectl.report.trajectory.Trajectory`
 (:func:`fly_episode`, :func:`read_trajectory`), then draws it
@@ -28,6 +29,7 @@ from ldectl.report import require_matplotlib
 from ldectl.report.curves import RunCurves, curves_from_records
 from ldectl.report.style import algo_label
 from ldectl.report.trajectory import GIF_MAX_FRAMES, VIEWS, Trajectory, animate_trajectory, plot_trajectory
+from ldectl.store.metrics_log import training_records
 from ldectl.store.registry import Registry
 
 # ----------------------------------------------------------------------------
@@ -37,30 +39,43 @@ from ldectl.store.registry import Registry
 def training_curve_lines(registry: Registry, refs: Sequence[str]) -> list[list[RunCurves]]:
     """The runs ``refs`` name, as the lines of ``plot_training_curves``: one per run or seed group.
 
-    Repeated references count once; a seed group is drawn where its first
-    member is named.
+    A reference is a run id or label (its records come from ``metrics.jsonl``,
+    or ``metrics.h5`` where the log is absent), or the path of a
+    ``metrics.h5`` file, drawn on its own. Repeated references count once; a
+    seed group is drawn where its first member is named.
     """
     if not refs:
         raise UsageError("no runs to plot", "RUN...", "pass run ids or labels (`ldectl runs list`)")
-    runs, seen = [], set()
+    runs, files, order, seen = [], {}, [], set()
     for ref in refs:
-        run = registry.get(ref)
-        if run.id not in seen:
-            seen.add(run.id)
-            runs.append(run)
-    curves = {}
+        path = Path(ref)
+        if path.suffix == ".h5" and path.is_file():
+            key = str(path.resolve())
+            if key not in seen:
+                from ldectl.store.metrics_h5 import read_records  # h5py only for metrics files
+
+                files[key] = curves_from_records(read_records(path), path.parent.name or path.name, "run")
+                order.append(key)
+        else:
+            run = registry.get(ref)
+            key = run.id
+            if key not in seen:
+                runs.append(run)
+                order.append(key)
+        seen.add(key)
+    curves = dict(files)
     for run in runs:
         manifest = run.manifest
         label = manifest.get("name") or f"{algo_label(str(manifest.get('algo')))} seed {manifest.get('seed')}"
-        curves[run.id] = curves_from_records(run.read_metrics(), str(label), str(manifest.get("algo") or "run"))
-    grouped = {run.id: members for members in group_by_seed(runs) for run in members}
+        curves[run.id] = curves_from_records(training_records(run), str(label), str(manifest.get("algo") or "run"))
+    grouped = {run.id: [m.id for m in members] for members in group_by_seed(runs) for run in members}
     lines, drawn = [], set()
-    for run in runs:
-        if run.id in drawn:
+    for key in order:
+        if key in drawn:
             continue
-        members = grouped.get(run.id, [run])
-        drawn.update(m.id for m in members)
-        lines.append([curves[m.id] for m in members])
+        members = grouped.get(key, [key])
+        drawn.update(members)
+        lines.append([curves[m] for m in members])
     return lines
 
 

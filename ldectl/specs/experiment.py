@@ -218,6 +218,24 @@ class TrainingSpec(SpecModel):
         ge=1,
         description="Newest checkpoint files kept besides `best`; older ones are pruned once a new one verifies (ours).",
     )
+    keep_replay: bool = Field(
+        default=False,
+        description=(
+            "Keep the replay segments when the run finishes, so that extending it (`--resume RUN --steps MORE`) goes on "
+            "with exactly the buffer it had; by default they are removed, and an extended run refills an empty buffer "
+            "from its policy. An unfinished run always keeps them, for exact resume (ours)."
+        ),
+    )
+    replay_compression: Literal[
+        "none", "lzf", "gzip-1", "gzip-2", "gzip-3", "gzip-4", "gzip-5", "gzip-6", "gzip-7", "gzip-8", "gzip-9"
+    ] = Field(
+        default="gzip-1",
+        description=(
+            "How replay segments are written: as they are, or chunked and compressed with lzf or gzip at level 1 "
+            "(fastest) to 9 (smallest); gzip is readable by every HDF5 tool, lzf only by h5py (ours: gzip-1, which "
+            "stores the default task's segments in a quarter of the space or less, see docs/run-folder.md)."
+        ),
+    )
     train_seed_offset: int = Field(
         default=2**40,
         ge=0,

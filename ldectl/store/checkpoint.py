@@ -35,6 +35,7 @@ import torch
 
 import ldectl
 from ldectl.errors import CheckpointError
+from ldectl.store.compression import dataset_storage
 from ldectl.store.durable import fsync_dir, fsync_file
 
 FORMAT_NAME = "ldectl.checkpoint"
@@ -79,6 +80,7 @@ def save_checkpoint(
     spec_text: str,
     json_blobs: Mapping[str, object] | None = None,
     overwrite: bool = False,
+    compression: str = "none",
 ) -> str:
     """Write a checkpoint atomically and return its ``content_sha256``.
 
@@ -86,7 +88,8 @@ def save_checkpoint(
     renamed over ``path``, so a reader sees either no file or a whole one.
     Checkpoints are write-once: an existing ``path`` is refused unless
     ``overwrite`` is true. Tensors are copied to CPU; their dtype and shape
-    round-trip exactly (bfloat16 is not supported).
+    round-trip exactly (bfloat16 is not supported). ``compression`` is one of
+    :data:`~ldectl.store.compression.COMPRESSIONS`; the content hash does not depend on it.
     """
     path = Path(path)
     if path.exists() and not overwrite:
@@ -112,7 +115,7 @@ def save_checkpoint(
                 f.attrs[name] = value
             tensor_group = f.create_group("tensors")
             for key in sorted(arrays):
-                tensor_group.create_dataset(key, data=arrays[key])
+                tensor_group.create_dataset(key, data=arrays[key], **dataset_storage(arrays[key], compression))
             text_dtype = h5py.string_dtype("utf-8")
             f.create_dataset("spec", data=spec_text, dtype=text_dtype)
             blob_group = f.create_group("json")
@@ -398,10 +401,6 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
         return h5py.File(path, mode, locking=False)
     except (TypeError, ValueError):  # h5py or HDF5 without the locking option
         return h5py.File(path, mode)
-
-
-
-
 
 
 # ---------------------------------------------------------------------------

@@ -4,7 +4,8 @@
 its data: the batched world and its tape (for exact resume), the learner
 built from the registry, the named random streams, the counters, the
 held-out evaluations that pick ``best``, the ``metrics.jsonl`` records, the
-checkpoints (``best`` and ``last``) and their restoration, and the loop that
+checkpoints (``best`` and ``last``, each followed by a rebuild of
+``metrics.h5``) and their restoration, and the loop that
 runs iterations until the budget is spent or a stop is asked for. A
 subclass supplies :meth:`TrainingLoop.iteration` (collect, then update) and
 whatever state of its own a checkpoint must carry (:meth:`loop_state`,
@@ -44,6 +45,7 @@ from ldectl.store.checkpoint import (
     save_checkpoint,
     split_state,
 )
+from ldectl.store.metrics_h5 import rebuild_metrics_h5
 from ldectl.store.registry import Run
 from ldectl.training.seeds import SEEDS_PER_EXPERIMENT, STREAM_INIT, derive_seed
 from ldectl.training.world_tape import WorldTape
@@ -144,6 +146,7 @@ class TrainingLoop:
         )
         self.counters = Counters(next_eval=t.eval_every, next_checkpoint=t.checkpoint_every, next_log=t.log_every)
         self.records: list[dict[str, Any]] = []
+        self.notes: list[dict[str, Any]] = []  # how a resumed run differs from an exact continuation: {"kind", "message", ...}
         self.tape = WorldTape(self.world)
         self.generators = {
             name: torch.Generator().manual_seed(derive_seed(spec.seed, stream)) for name, stream in self.streams.items()
@@ -392,7 +395,17 @@ class TrainingLoop:
         self.run.record_checkpoint(c.frames, path, best=best, score=c.best_score if best else None,
                                    keep_last=self.spec.training.keep_checkpoints)
         self.prune_persistent()
+        self.rebuild_metrics_file()
         return path
+
+    def rebuild_metrics_file(self) -> None:
+        """Rebuild the run's ``metrics.h5`` from its log; a failure is logged, never fatal (it is derived data)."""
+        if self.run is None:
+            return
+        try:
+            rebuild_metrics_h5(self.run)
+        except OSError as exc:
+            logger.warning("cannot rebuild %s (%s); `ldectl runs reindex` rebuilds it later", self.run.dir / "metrics.h5", exc)
 
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         """The whole checkpoint state as named tensors and JSON blobs.

@@ -10,7 +10,12 @@ evaluation and checkpoint whose frame counts came due.
 
 The replay buffer is persisted as write-once segments beside the
 checkpoints (:class:`~ldectl.training.replay_store.ReplaySegments`), so an
-interrupted run resumes with exactly the buffer it had.
+interrupted run resumes with exactly the buffer it had. A finished run's
+segments are removed unless ``training.keep_replay``; extending such a run
+(``--resume RUN --steps MORE``) starts an empty buffer at the checkpoint's
+frame and refills it from the policy (its actions with the exploration noise
+of the schedule at that frame): updates wait until it holds the warm-up's
+worth of transitions again, as they did at the start of the run.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import torch
 
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.store.checkpoint import Checkpoint
+from ldectl.store.footprint import replay_removed_at
 from ldectl.store.registry import Run
 from ldectl.training.exploration import NoiseSchedule, mix_uniform_actions, uniform_actions
 from ldectl.training.lifecycle import TrainingLoop
@@ -63,7 +69,11 @@ class OffPolicyTrainer(TrainingLoop):
             device=self.device,
         )
         self.noise = NoiseSchedule.from_spec(self.spec.training)
-        self.segments = ReplaySegments(run.dir / "replay", run.id) if run is not None else None
+        self.segments = (
+            ReplaySegments(run.dir / "replay", run.id, compression=self.spec.training.replay_compression)
+            if run is not None else None
+        )
+        self.replay_refill = 0  # transitions the buffer must hold before updates (re)start after a refill
 
     def iteration(self) -> None:
         """One batched env step, its bookkeeping, and whatever updates, logs, evals and checkpoints come due."""
@@ -88,7 +98,7 @@ class OffPolicyTrainer(TrainingLoop):
         self.after_step(result)
 
         # update
-        if c.frames >= t.warmup_steps and len(self.replay) >= self.spec.algorithm.batch_size:
+        if c.frames >= t.warmup_steps and len(self.replay) >= max(self.spec.algorithm.batch_size, self.replay_refill):
             c.update_credit += t.updates_per_step
             while c.update_credit >= 1.0:
                 c.update_credit -= 1.0
@@ -104,7 +114,10 @@ class OffPolicyTrainer(TrainingLoop):
     # -- the replay on disk ----------------------------------------------------
 
     def loop_state(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        return {}, {"replay_capacity": self.replay_capacity}
+        blobs: dict[str, Any] = {"replay_capacity": self.replay_capacity}
+        if self.replay_refill:
+            blobs["replay_refill"] = self.replay_refill
+        return {}, blobs
 
     def write_persistent(self) -> dict[str, Any]:
         """Write the transitions added since the last checkpoint as a segment; the blob lists the segments."""
@@ -113,8 +126,25 @@ class OffPolicyTrainer(TrainingLoop):
         return {"replay": self.segments.write(self.replay, self.counters.frames)}  # every frame adds one transition
 
     def load_loop_state(self, checkpoint: Checkpoint) -> None:
-        if self.segments is not None:
+        """Restore the buffer exactly, or start it empty where the run's replay was removed for this checkpoint."""
+        self.replay_refill = int(checkpoint.json_blobs.get("replay_refill", 0))
+        if self.segments is None or self.run is None:
+            return
+        frames = self.counters.frames
+        removed = replay_removed_at(self.run.manifest)
+        if removed is None or removed < frames:
             self.segments.restore(self.replay, checkpoint.json_blobs["replay"])
+            return
+        self.segments.start_empty(frames)
+        t = self.spec.training
+        self.replay_refill = min(self.replay.capacity, max(t.warmup_steps, self.spec.algorithm.batch_size))
+        self.notes.append({
+            "kind": "replay-refilled", "frames": frames, "refill": self.replay_refill,
+            "message": f"run {self.run.id}: its replay was removed at frame {removed} (a finished run keeps none unless "
+                       "training.keep_replay), so training goes on with an empty buffer refilled from the policy; "
+                       f"updates resume once it holds {self.replay_refill} transitions. The continuation is not the "
+                       "one an uninterrupted longer run would have flown.",
+        })
 
     def prune_persistent(self) -> None:
         if self.segments is not None:

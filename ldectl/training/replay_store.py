@@ -2,7 +2,10 @@
 
 The buffer is kept beside the checkpoints as write-once segments rather than
 inside each checkpoint, so a checkpoint costs the megabytes of the learner,
-not the gigabytes of the buffer.
+not the gigabytes of the buffer. Segments are written compressed (the
+``training.replay_compression`` of the spec); only an unfinished run needs
+them, and a finished run's are removed unless the spec keeps them
+(:func:`ldectl.store.footprint.remove_replay`).
 """
 
 from __future__ import annotations
@@ -20,30 +23,35 @@ from ldectl.training.replay import ReplayBuffer
 class ReplaySegments:
     """The replay buffer on disk: write-once segment files under ``<run>/replay/``.
 
-    Transitions are numbered in the order they were added (global index g;
-    the ring keeps the newest ``size`` of them, g at slot g mod capacity). At
-    each checkpoint the transitions added since the previous one are written
-    as ``seg_<first g>.h5`` (checkpoint format, own content hash), and the
-    checkpoint lists the segments that cover the ring's window with their
-    hashes. Resuming reads the listed segments, checks the hashes and puts
-    every transition back at its slot, so the buffer is restored exactly.
-    Segments that fall wholly out of the newest checkpoint's window are deleted.
+    Transitions are numbered in the order they were added (global index g,
+    the frame count when they were added); the ring keeps the newest ``size``
+    of them, g at slot (g − base) mod capacity, where ``base`` is the frame at
+    which the buffer started empty (0, or the frame a run was extended at
+    after its replay had been removed). At each checkpoint the transitions
+    added since the previous one are written as ``seg_<first g>.h5``
+    (checkpoint format, own content hash), and the checkpoint lists the
+    segments that cover the ring's window with their hashes. Resuming reads
+    the listed segments, checks the hashes and puts every transition back at
+    its slot, so the buffer is restored exactly. Segments that fall wholly out
+    of the newest checkpoint's window are deleted.
     """
 
-    def __init__(self, folder: Path, run_id: str) -> None:
+    def __init__(self, folder: Path, run_id: str, *, compression: str = "none") -> None:
         self.folder = folder
         self.run_id = run_id
+        self.compression = compression
         self.segments: list[dict[str, Any]] = []  # {"name", "sha256", "start", "count"}
         self.total_added = 0
+        self.base = 0
 
     def write(self, replay: ReplayBuffer, total_added: int) -> dict[str, Any]:
         """Write the transitions not yet on disk; returns the blob the checkpoint stores."""
         window_start = total_added - len(replay)
-        written_to = self.segments[-1]["start"] + self.segments[-1]["count"] if self.segments else 0
+        written_to = self.segments[-1]["start"] + self.segments[-1]["count"] if self.segments else self.base
         first = max(written_to, window_start)
         if total_added > first:
             state = replay.state_tensors()
-            slots = torch.arange(first, total_added) % replay.capacity
+            slots = (torch.arange(first, total_added) - self.base) % replay.capacity
             rows = {key: value[slots.to(value.device)] for key, value in state.items() if key.startswith("data/")}
             name = f"seg_{first}.h5"
             self.folder.mkdir(parents=True, exist_ok=True)
@@ -52,11 +60,15 @@ class ReplaySegments:
                 tensors=rows,
                 attrs={"kind": "replay-segment", "run_id": self.run_id, "start": first, "count": total_added - first},
                 spec_text="",
+                compression=self.compression,
             )
             self.segments.append({"name": name, "sha256": digest, "start": first, "count": total_added - first})
         self.segments = [s for s in self.segments if s["start"] + s["count"] > window_start]
         self.total_added = total_added
-        return {"total_added": total_added, "segments": list(self.segments)}
+        blob: dict[str, Any] = {"total_added": total_added, "segments": list(self.segments)}
+        if self.base:
+            blob["base"] = self.base
+        return blob
 
     def prune(self) -> None:
         """Delete segment files no longer listed (wholly outside the newest window)."""
@@ -65,15 +77,28 @@ class ReplaySegments:
             if path.name not in keep:
                 path.unlink(missing_ok=True)
 
+    def start_empty(self, total_added: int) -> None:
+        """Begin an empty buffer at frame ``total_added``: every segment file on disk is deleted.
+
+        For a run extended after its replay was removed: the transitions added
+        from now on are numbered from ``total_added`` and fill the ring from slot 0.
+        """
+        self.segments, self.total_added, self.base = [], total_added, total_added
+        for path in [*self.folder.glob("seg_*.h5"), *self.folder.glob("*.tmp")]:
+            path.unlink(missing_ok=True)
+
     def restore(self, replay: ReplayBuffer, blob: dict[str, Any]) -> None:
-        """Fill ``replay`` from the segments ``blob`` lists; stray newer segments are deleted."""
+        """Fill ``replay`` from the segments ``blob`` lists; stray newer segments and temp files are deleted."""
         self.segments = [dict(s) for s in blob["segments"]]
         self.total_added = int(blob["total_added"])
+        self.base = int(blob.get("base", 0))
         listed = {s["name"] for s in self.segments}
         for path in self.folder.glob("seg_*.h5"):  # written after the checkpoint by a run that then crashed
             if path.name not in listed and int(path.stem.split("_")[1]) >= self.total_added:
                 path.unlink(missing_ok=True)
-        size = min(self.total_added, replay.capacity)
+        for path in self.folder.glob("*.tmp"):  # a segment write cut short by a crash
+            path.unlink(missing_ok=True)
+        size = min(self.total_added - self.base, replay.capacity)
         window_start = self.total_added - size
         parts: dict[str, list[torch.Tensor]] = {}
         for seg in self.segments:
@@ -86,14 +111,14 @@ class ReplaySegments:
             for key, value in ckpt.tensors.items():
                 parts.setdefault(key, []).append(value[skip:])
         rows = {key: torch.cat(values) for key, values in parts.items()}
-        # slot s holds the transition g ≡ s (mod capacity) of the window [window_start, total_added)
+        # slot s holds the transition g of the window [window_start, total_added) with g − base ≡ s (mod capacity)
         slots = torch.arange(size)
-        order = (slots - window_start) % replay.capacity
+        order = (slots - (window_start - self.base)) % replay.capacity
         state = {key: value[order] for key, value in rows.items()}
         if not state:  # nothing stored yet: take the empty layout from the buffer itself
             state = {key: value for key, value in replay.state_tensors().items() if key.startswith("data/")}
         state |= {
-            "position": torch.tensor(self.total_added % replay.capacity),
+            "position": torch.tensor((self.total_added - self.base) % replay.capacity),
             "size": torch.tensor(size),
             "capacity": torch.tensor(replay.capacity),
         }

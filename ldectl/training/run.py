@@ -12,6 +12,7 @@ from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import spec_label, to_yaml
 from ldectl.specs.resolve import inline_specs, spec_from_text
 from ldectl.store.checkpoint import load_checkpoint
+from ldectl.store.footprint import remove_replay
 from ldectl.store.registry import Registry, Run
 from ldectl.training.lifecycle import TrainingLoop, TrainObserver
 from ldectl.training.offpolicy import OffPolicyTrainer
@@ -48,6 +49,8 @@ class TrainResult:
     best_metrics: dict[str, float | None] | None
     checkpoints: dict[str, str | None]
     run_dir: str
+    warnings: list[str]
+    """How a resumed run differs from an exact continuation (e.g. its replay buffer was refilled)."""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -69,7 +72,10 @@ def train(
     With ``resume``, ``spec`` must be None (the run's own spec is used) and
     ``budget``, when given, is the new total budget. ``device`` overrides the
     spec's. On ``should_stop()`` the state is checkpointed and the run marked
-    ``interrupted``; on an exception it is marked ``failed``.
+    ``interrupted``; on an exception it is marked ``failed``. A run that
+    finishes drops its replay unless ``training.keep_replay``; resuming it
+    later refills an empty buffer, which the manifest's ``resume_notes``, the
+    result's ``warnings`` and a logged warning say.
     """
     if resume is not None:
         if spec is not None:
@@ -86,9 +92,13 @@ def train(
         )
         trainer = loop_for(spec)(spec, run=run, device=device, budget=budget)
         trainer.begin()
+    notes = [note for note in trainer.notes if not trainer.budget_spent()]  # nothing to tell if nothing is trained
+    for note in notes:
+        logger.warning("%s", note["message"])
     run.update_manifest(
         status="running", budget=trainer.budget.model_dump(mode="json"), device=str(trainer.device),
         num_envs=trainer.spec.training.num_envs,
+        **({"resume_notes": [*(run.manifest.get("resume_notes") or []), *notes]} if notes else {}),
     )
     try:
         status = trainer.train(should_stop=should_stop, observer=observer)
@@ -103,12 +113,17 @@ def train(
         status=status, frames=c.frames, episodes=c.episodes, updates=c.updates, wall_s=round(trainer.elapsed(), 3),
         final_metrics=c.last_eval, best_metrics=c.best_eval, best_step=c.best_frame,
     )
+    if status == "finished" and not trainer.spec.training.keep_replay:
+        remove_replay(run, by="finish")  # only an unfinished run resumes from its replay
+        manifest = run.manifest
+    trainer.rebuild_metrics_file()
     return TrainResult(
         run_id=run.id, name=manifest.get("name"), status=status, algo=trainer.spec.algorithm.kind,
         scenario=str(manifest.get("scenario")), formation=str(manifest.get("formation")), seed=trainer.spec.seed,
         frames=c.frames, episodes=c.episodes, updates=c.updates, wall_s=round(trainer.elapsed(), 3),
         best_score=c.best_score, best_step=c.best_frame, final_metrics=c.last_eval, best_metrics=c.best_eval,
         checkpoints=dict(manifest.get("checkpoints") or {}), run_dir=str(run.dir),
+        warnings=[note["message"] for note in notes],
     )
 
 
