@@ -86,6 +86,14 @@ def test_train_json_lists_the_run_and_writes_an_hdf5_checkpoint(trained):
         assert str(f.attrs["format_version"]).startswith("1.")
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert {"train", "eval"} <= {r["kind"] for r in records}
+    # beside the log, metrics.h5: one group per kind, one dataset per field, rebuilt when the run ended
+    with h5py.File(run_dir / "metrics.h5", "r") as f:
+        assert f.attrs["format"] == "ldectl.metrics" and f.attrs["records"] == len(records)
+        for kind in {r["kind"] for r in records}:
+            of_kind = [r for r in records if r["kind"] == kind]
+            assert list(f[kind]["frames"][()]) == [r["frames"] for r in of_kind]
+            assert list(f[kind]["wall_s"][()]) == [r["wall_s"] for r in of_kind]
+    assert not (run_dir / "replay").exists() and payload["warnings"] == []  # finished: no replay left
 
 
 def test_runs_show_and_reindex(trained):
@@ -159,6 +167,8 @@ def test_resume_refuses_spec_flags_and_rm_removes(tmp_path):
     resumed = json.loads(invoke("train", "--resume", payload["run_id"], "--steps", "96", "--registry", str(registry),
                                 "--json").stdout)
     assert (resumed["run_id"], resumed["frames"]) == (payload["run_id"], 96)
+    # the finished run's replay was removed: the extension says it refilled an empty buffer
+    assert len(resumed["warnings"]) == 1 and "training.keep_replay" in resumed["warnings"][0]
     assert json.loads(invoke("runs", "rm", payload["run_id"], "--registry", str(registry), "--json").stdout)["removed"]
     assert json.loads(invoke("runs", "list", "--registry", str(registry), "--json").stdout)["runs"] == []
 

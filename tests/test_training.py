@@ -8,10 +8,13 @@ Results are bit-for-bit reproducible on one machine (fixed seeds, one thread).
 from __future__ import annotations
 
 import json
+import logging
 import os
+import signal
 import subprocess
 import sys
 
+import h5py
 import pytest
 import torch
 
@@ -21,6 +24,7 @@ from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.resolve import TrainOverrides, resolve_experiment
 from ldectl.specs.scenario import DroneSpec
 from ldectl.store.checkpoint import load_checkpoint
+from ldectl.store.metrics_log import effective_records
 from ldectl.store.registry import Registry
 from ldectl.training.exploration import NoiseSchedule, uniform_actions
 from ldectl.training.offpolicy import OffPolicyTrainer as Trainer
@@ -229,3 +233,156 @@ def test_many_processes_can_train_into_one_registry(tmp_path):
         assert listed[run_id]["status"] == "finished"
         policy, _, _ = load_policy(registry.get(run_id).resolve_checkpoint("best"))
         assert sum(p.numel() for p in policy.parameters()) > 0
+
+
+# -- the replay after the run --------------------------------------------------
+
+
+def _replay_files(registry, run_id):
+    return sorted(p.name for p in (registry.get(run_id).dir / "replay").glob("*")) if (
+        registry.get(run_id).dir / "replay").is_dir() else []
+
+
+def test_a_finished_run_drops_its_replay_unless_the_spec_keeps_it_and_an_interrupted_one_keeps_it(tmp_path):
+    registry = Registry(tmp_path / "reg")
+    dropped = train(tiny_spec(steps=320, checkpoint_every=160), registry=registry)
+    assert dropped.status == "finished" and _replay_files(registry, dropped.run_id) == []
+    removed = registry.get(dropped.run_id).manifest["replay_removed"]
+    assert (removed["frames"], removed["by"]) == (320, "finish") and removed["bytes"] > 0
+
+    kept = train(tiny_spec(steps=320, checkpoint_every=160, keep_replay=True), registry=registry)
+    assert _replay_files(registry, kept.run_id) == ["seg_0.h5", "seg_160.h5"]
+    assert "replay_removed" not in registry.get(kept.run_id).manifest
+
+    iterations = {"n": 0}
+
+    def stop_at_frame_240():
+        iterations["n"] += 1
+        return iterations["n"] == 15
+
+    cut = train(tiny_spec(steps=320, checkpoint_every=160), registry=registry, should_stop=stop_at_frame_240)
+    assert (cut.status, cut.frames) == ("interrupted", 240)
+    assert _replay_files(registry, cut.run_id) == ["seg_0.h5", "seg_160.h5"]
+    with h5py.File(registry.get(cut.run_id).dir / "replay" / "seg_0.h5", "r") as f:
+        stored = f["tensors/data/obs/neighbours"]
+        assert (stored.compression, stored.compression_opts) == ("gzip", 1)  # the spec's default, gzip-1
+    assert train(None, registry=registry, resume=cut.run_id).frames == 320
+
+
+def test_extending_a_finished_run_refills_an_empty_buffer_from_the_policy_and_says_so(tmp_path, caplog):
+    registry = Registry(tmp_path / "reg")
+    # 16 envs: 50 batched steps; updates (2 per step) start at frame 256 = warmup_steps, on step 16: 35 x 2
+    finished = train(tiny_spec(steps=800), registry=registry)
+    kept = train(tiny_spec(steps=800, keep_replay=True), registry=registry)
+    assert finished.updates == kept.updates == 70
+
+    with caplog.at_level(logging.WARNING, logger="ldectl.training.run"):
+        longer = train(None, registry=registry, resume=finished.run_id, budget=BudgetSpec(steps=1120))
+    # 20 more steps; the empty buffer holds warmup_steps = 256 transitions after 16 of them: 5 x 2 updates
+    assert (longer.frames, longer.updates) == (1120, 80)
+    assert len(longer.warnings) == 1 and "refilled from the policy" in longer.warnings[0]
+    assert any("refilled from the policy" in r.getMessage() for r in caplog.records)
+    notes = registry.get(finished.run_id).manifest["resume_notes"]
+    assert [(n["kind"], n["frames"], n["refill"]) for n in notes] == [("replay-refilled", 800, 256)]
+
+    exact = train(None, registry=registry, resume=kept.run_id, budget=BudgetSpec(steps=1120))
+    assert (exact.updates, exact.warnings) == (110, [])  # the kept buffer: updates go on at once
+    assert "resume_notes" not in registry.get(kept.run_id).manifest
+
+
+def test_an_extended_run_interrupted_during_and_after_its_refill_resumes_exactly(tmp_path):
+    # a 300-transition ring that starts empty at frame 480 and wraps at frame 780
+    spec = tiny_spec(steps=480).model_copy(
+        update={"algorithm": tiny_spec().algorithm.model_copy(update={"buffer_size": 300})}
+    )
+    registry = Registry(tmp_path / "reg")
+    whole = train(spec, registry=registry)
+    whole = train(None, registry=registry, resume=whole.run_id, budget=BudgetSpec(steps=960))
+
+    cut = train(spec, registry=registry)
+
+    def stop_after(n):
+        iterations = {"n": 0}
+
+        def stop():
+            iterations["n"] += 1
+            return iterations["n"] == n
+
+        return stop
+
+    first = train(None, registry=registry, resume=cut.run_id, budget=BudgetSpec(steps=960), should_stop=stop_after(10))
+    assert (first.status, first.frames) == ("interrupted", 640)  # 160 of the 256 refill transitions
+    second = train(None, registry=registry, resume=cut.run_id, should_stop=stop_after(15))
+    assert (second.status, second.frames, second.warnings) == ("interrupted", 880, [])  # the ring has wrapped
+    last = train(None, registry=registry, resume=cut.run_id)
+    assert (last.status, last.frames) == ("finished", 960)
+
+    a = load_checkpoint(registry.get(whole.run_id).resolve_checkpoint("last"))
+    b = load_checkpoint(registry.get(cut.run_id).resolve_checkpoint("last"))
+    for key in a.tensors:
+        assert torch.equal(a.tensors[key], b.tensors[key]), key
+    assert _without_clock(registry.get(whole.run_id).read_metrics()) == _without_clock(registry.get(cut.run_id).read_metrics())
+
+
+_KILL_DURING_THE_THIRD_SEGMENT_WRITE = """
+import json, os, signal, sys
+import h5py
+from ldectl.specs.experiment import ExperimentSpec
+from ldectl.store.registry import Registry
+from ldectl.training import replay_store
+from ldectl.training.run import train
+
+real_save, real_create = replay_store.save_checkpoint, h5py.Group.create_dataset
+segments = {"n": 0}
+
+def create_then_die(self, name, *args, **kwargs):
+    if name == "data/obs/obstacles":  # halfway through the segment's compressed tensors
+        os.kill(os.getpid(), signal.SIGKILL)
+    return real_create(self, name, *args, **kwargs)
+
+def save(path, **kwargs):
+    segments["n"] += 1
+    if segments["n"] == 3:
+        h5py.Group.create_dataset = create_then_die
+    return real_save(path, **kwargs)
+
+replay_store.save_checkpoint = save
+train(ExperimentSpec.model_validate(json.loads(sys.argv[2])), registry=Registry(sys.argv[1]))
+"""
+
+
+def test_a_kill_during_a_compressed_segment_write_resumes_bit_exactly(tmp_path):
+    spec = tiny_spec(steps=1600, eval_every=480, checkpoint_every=560).model_copy(
+        update={"algorithm": tiny_spec().algorithm.model_copy(update={"buffer_size": 700})}
+    )
+    registry = Registry(tmp_path / "reg")
+    whole = registry.get(train(spec, registry=registry).run_id)
+
+    killed = subprocess.run(
+        [sys.executable, "-c", _KILL_DURING_THE_THIRD_SEGMENT_WRITE, str(registry.root), spec.model_dump_json()],
+        capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300,
+    )
+    assert killed.returncode == -signal.SIGKILL, killed.stderr.decode()[-500:]
+    (run_id,) = [m["run_id"] for m in registry.list_runs() if m["run_id"] != whole.id]
+    run = registry.get(run_id)
+    assert run.manifest["status"] == "running"  # as a kill leaves it
+    # segments of the checkpoints at 480 (best) and 560 (last), and the third one cut short
+    assert _replay_files(registry, run_id) == ["seg_0.h5", "seg_480.h5", "seg_560.h5.tmp"]
+    assert run.manifest["checkpoints"]["last"] == "checkpoints/step_560.h5"
+
+    resumed = train(None, registry=registry, resume=run_id)
+    assert (resumed.status, resumed.frames) == ("finished", 1600)
+    a = load_checkpoint(whole.resolve_checkpoint("last"))
+    b = load_checkpoint(run.resolve_checkpoint("last"))
+    assert a.tensors.keys() == b.tensors.keys()
+    # torch's global generator starts from a random state in each process and training never draws from it,
+    # so the two processes' copies differ; every generator the run draws from is compared
+    for key in a.tensors.keys() - {"rng/torch_cpu"}:
+        assert torch.equal(a.tensors[key], b.tensors[key]), key
+    # the killed session logged past its checkpoint at 560: the resume marker drops those records for readers
+    raw = run.read_metrics()
+    assert {"kind": "resume", "frames": 560} in raw
+    assert len(raw) > len(whole.read_metrics()) + 1
+    kept = [r for r in effective_records(raw) if r["kind"] != "resume"]
+    assert _without_clock(kept) == _without_clock(whole.read_metrics())
+    assert _replay_files(registry, run_id) == []  # finished: the replay is gone, the temp file with it
