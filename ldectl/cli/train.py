@@ -85,7 +85,9 @@ def train_command(
     registry: RegistryOption = None,
     name: Annotated[str | None, typer.Option("--name", help="Label for the run ([A-Za-z0-9._-], not a path).")] = None,
     preset: Annotated[str | None, typer.Option("--preset", help="Named hyperparameter set: paper (table 2).")] = None,
-    resume: Annotated[str | None, typer.Option("--resume", help="Continue this run exactly where it stopped.")] = None,
+    resume: Annotated[str | None, typer.Option("--resume", help=(
+        "Continue this run where it stopped: exactly, unless it had finished and its replay was removed "
+        "(training.keep_replay), when an empty buffer is refilled from the policy."))] = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:

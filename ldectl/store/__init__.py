@@ -2,7 +2,10 @@
 
 ``checkpoint`` owns the checkpoint file format (and imports torch and h5py);
 ``registry`` owns the registry folder layout, run manifests, metrics logs and
-checkpoint bookkeeping; ``index`` owns the derived ``index.sqlite`` cache.
+checkpoint bookkeeping; ``index`` owns the derived ``index.sqlite`` cache;
+``metrics_log`` what a metrics log means to a reader (resume markers) and
+``metrics_h5`` its HDF5 copy; ``footprint`` disk use and garbage collection;
+``compression`` how tensors are stored compressed.
 The checkpoint names are imported lazily, so listing runs never pays for
 importing torch.
 """
