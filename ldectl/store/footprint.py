@@ -6,8 +6,11 @@ metrics files (``metrics.jsonl``, ``metrics.h5``) and everything else
 (manifest, spec, lock and temp files). Sizes are apparent file sizes in
 bytes (``st_size``), the same on every filesystem.
 
-:func:`plan_gc` lists what a collection may delete, run by run, and
-:func:`apply_gc` deletes exactly the files of such a plan:
+:func:`plan_gc` lists what a collection may delete, run by run;
+:func:`apply_gc` deletes the files of such a plan that a plan made at that
+moment would list too (never a file the plan does not hold);
+:func:`collect_garbage` does both, or only the first for a dry run. What a
+plan holds:
 
 * the replay segments of a *finished* run (unless its spec sets
   ``training.keep_replay``, or ``kept_replay`` asks for those too); an
