@@ -233,7 +233,7 @@ class TrainingSpec(SpecModel):
         description=(
             "How replay segments are written: as they are, or chunked and compressed with lzf or gzip at level 1 "
             "(fastest) to 9 (smallest); gzip is readable by every HDF5 tool, lzf only by h5py (ours: gzip-1, which "
-            "stores the default task's segments in a quarter of the space or less, see docs/run-folder.md)."
+            "stores a default run's segments in about a quarter of the space, see docs/run-folder.md)."
         ),
     )
     train_seed_offset: int = Field(
