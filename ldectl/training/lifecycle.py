@@ -280,16 +280,22 @@ class TrainingLoop:
     def log_eval_checkpoint_when_due(self, log_extra: dict[str, Any] | None = None) -> None:
         """Write the ``update`` record, run the held-out evaluation and the checkpoint whose frame counts came due."""
         c, t = self.counters, self.spec.training
-        if c.frames >= c.next_log:
-            self._log_updates(log_extra or {})
+        log_due, eval_due, checkpoint_due = c.frames >= c.next_log, c.frames >= c.next_eval, c.frames >= c.next_checkpoint
+        # Every counter moves on before anything is written: the checkpoint a new best score writes
+        # during this evaluation then holds the counters of the state after this step, so a run resumed
+        # from it evaluates and checkpoints at exactly the frames an uninterrupted run does.
+        if log_due:
             c.next_log += t.log_every * max(1, (c.frames - c.next_log) // t.log_every + 1)
-        if c.frames >= c.next_eval:
-            self.evaluate_now()
+        if eval_due:
             c.next_eval += t.eval_every * max(1, (c.frames - c.next_eval) // t.eval_every + 1)
-        if c.frames >= c.next_checkpoint:
-            if c.last_checkpoint_frame != c.frames:
-                self.checkpoint_now()
+        if checkpoint_due:
             c.next_checkpoint += t.checkpoint_every * max(1, (c.frames - c.next_checkpoint) // t.checkpoint_every + 1)
+        if log_due:
+            self._log_updates(log_extra or {})
+        if eval_due:
+            self.evaluate_now()
+        if checkpoint_due and c.last_checkpoint_frame != c.frames:
+            self.checkpoint_now()
 
     def exploration_record(self) -> dict[str, Any]:
         """Fields of a ``train`` record that describe the loop's exploration (e.g. ``noise_std``)."""
