@@ -19,6 +19,8 @@ from typing import TypeVar
 import numpy as np
 import torch
 
+from ldectl.specs.limits import SEED_MAX
+
 MASK32 = 0xFFFFFFFF
 _GOLDEN = 0x9E3779B9
 _MUL = 0x045D9F3B  # a well-mixing odd multiplier below 2^27
@@ -29,7 +31,6 @@ STREAM_JITTER = 1
 STREAM_WALK = 2
 STREAM_LAYOUT = 3
 
-SEED_MAX = (1 << 63) - 1
 
 IntLike = TypeVar("IntLike", int, np.ndarray, torch.Tensor)
 

@@ -1,11 +1,13 @@
-"""Checks that need a scenario and a formation together (N is only known then)."""
+"""Checks that need a scenario and a formation together (N is only known then), and the batch sizes they make."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ldectl.errors import SpecError
+from ldectl.specs.experiment import ExperimentSpec
 from ldectl.specs.formation import FormationSpec
+from ldectl.specs.limits import MAX_BATCH, MAX_TAPE_BYTES, MAX_TRAJECTORY_BYTES, MAX_WORLD_CELLS
 from ldectl.specs.scenario import FixedScenarioSpec, ScenarioSpec
 
 
@@ -37,3 +39,59 @@ def check_pair(scenario: ScenarioSpec, formation: FormationSpec, where: str = "e
             gap = np.linalg.norm(spawn - np.asarray(ob.position), axis=1) - ob.radius - scenario.drone.body_radius - scenario.spawn.jitter
             if (gap < 0).any():
                 raise SpecError(where, f"obstacles.{k}", f"obstacle overlaps the spawn grid of {formation.n_slots} drones; move it")
+
+
+def obstacle_slots(scenario: ScenarioSpec) -> int:
+    """M, the obstacle slots of a world of this scenario: its obstacles, or a random scenario's most."""
+    return len(scenario.obstacles) if isinstance(scenario, FixedScenarioSpec) else scenario.generator.count_max
+
+
+def check_batch(
+    scenario: ScenarioSpec,
+    formation: FormationSpec,
+    batch: int,
+    *,
+    where: str,
+    field: str,
+    tape: bool = False,
+    trajectories: bool = False,
+) -> None:
+    """Raise SpecError if ``batch`` environments of this pair would outgrow the bounds of :mod:`ldectl.specs.limits`.
+
+    Always the world's own size, B·N·(N + M + 1) ≤ MAX_WORLD_CELLS; with
+    ``tape`` also a training world's action tape, B·T·N·A float32; with
+    ``trajectories`` the recorded trajectories of an evaluation. ``field``
+    names what sets B (``training.num_envs``, ``--episodes``).
+    """
+    b, n, m = batch, formation.n_slots, obstacle_slots(scenario)
+    steps = scenario.episode.max_steps
+    cells = b * n * (n + m + 1)
+    if b > MAX_BATCH or cells > MAX_WORLD_CELLS:
+        raise SpecError(
+            where, field,
+            f"{b} environments of {n} drones and {m} obstacle slots exceed the batch limits ({MAX_BATCH} environments, "
+            f"{MAX_WORLD_CELLS} of B·N·(N + M + 1); this is {cells}); use fewer environments",
+        )
+    if tape and (size := b * steps * n * scenario.drone.action_dims * 4) > MAX_TAPE_BYTES:
+        raise SpecError(
+            where, field,
+            f"{b} environments × {steps} steps × {n} drones need a {size / 2**30:.1f} GiB action tape, more than "
+            f"{MAX_TAPE_BYTES / 2**30:.0f} GiB; use fewer environments or shorter episodes (t_max / dt)",
+        )
+    if trajectories and (size := (steps + 1) * b * (n * 26 + m * 12 + 4)) > MAX_TRAJECTORY_BYTES:
+        raise SpecError(
+            where, field,
+            f"recording {b} episodes × {steps + 1} states of {n} drones needs {size / 2**30:.1f} GiB, more than "
+            f"{MAX_TRAJECTORY_BYTES / 2**30:.0f} GiB; record fewer episodes or shorter ones",
+        )
+
+
+def check_training_batches(spec: ExperimentSpec, where: str) -> None:
+    """The batch bounds of a training run: its ``num_envs`` world (with tape) and its held-out evaluation world.
+    ``spec`` has its scenario and formation inline."""
+    scenario, formation = spec.scenario, spec.formation
+    if isinstance(scenario, str) or isinstance(formation, str):
+        raise TypeError("check_training_batches needs the scenario and formation inline")
+    t = spec.training
+    check_batch(scenario, formation, t.num_envs, where=where, field="training.num_envs", tape=True)
+    check_batch(scenario, formation, t.eval_episodes, where=where, field="training.eval_episodes")

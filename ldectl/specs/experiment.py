@@ -9,11 +9,15 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from ldectl.specs.base import SpecModel, VersionedSpec
+from ldectl.names import LABEL_RULE, label_problem
+from ldectl.specs.base import FieldError, SpecModel, VersionedSpec
 from ldectl.specs.formation import FormationSpec
+from ldectl.specs.limits import MAX_BATCH, MAX_LAYER_WIDTH, MAX_LAYERS, MAX_MINIBATCH, SEED_MAX, SEEDS_PER_EXPERIMENT
 from ldectl.specs.scenario import ScenarioSpec
+
+LayerWidth = Annotated[int, Field(ge=1, le=MAX_LAYER_WIDTH)]
 
 
 class ShapingSpec(SpecModel):
@@ -51,12 +55,17 @@ class _OffPolicySpec(SpecModel):
     )
     lr_critic: float = Field(default=1e-3, gt=0.0, description="Global and local critic learning rate (paper).")
     batch_size: int = Field(
-        default=64, ge=1, description="Minibatch size in transitions (ours, for CPU speed; paper 512, see --preset paper)."
+        default=64, ge=1, le=MAX_MINIBATCH,
+        description="Minibatch size in transitions (ours, for CPU speed; paper 512, see --preset paper).",
     )
     buffer_size: int = Field(default=1_000_000, ge=1, description="Replay capacity in transitions (paper).")
-    actor_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Actor MLP widths (paper).")
-    critic_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Critic MLP widths (ours).")
-    embed_dim: int = Field(default=64, ge=1, description="Embedding size d_z (ours).")
+    actor_hidden: list[LayerWidth] = Field(
+        default_factory=lambda: [256, 128], min_length=1, max_length=MAX_LAYERS, description="Actor MLP widths (paper)."
+    )
+    critic_hidden: list[LayerWidth] = Field(
+        default_factory=lambda: [256, 128], min_length=1, max_length=MAX_LAYERS, description="Critic MLP widths (ours)."
+    )
+    embed_dim: int = Field(default=64, ge=1, le=MAX_LAYER_WIDTH, description="Embedding size d_z (ours).")
     max_grad_norm: float | None = Field(default=10.0, gt=0.0, description="Gradient norm clip; null disables it (ours).")
     own_velocity: bool = Field(
         default=False,
@@ -172,7 +181,7 @@ class TrainingSpec(SpecModel):
     environments; one batched step of the world is ``num_envs`` frames.
     """
 
-    num_envs: int = Field(default=64, ge=1, description="Parallel environments B in the batched world (ours).")
+    num_envs: int = Field(default=64, ge=1, le=MAX_BATCH, description="Parallel environments B in the batched world (ours).")
     warmup_steps: int = Field(default=2_000, ge=0, description="Frames of uniform random actions before learning starts (ours).")
     updates_per_step: float = Field(
         default=4.0,
@@ -197,6 +206,7 @@ class TrainingSpec(SpecModel):
     eval_episodes: int = Field(
         default=100,
         ge=1,
+        le=MAX_BATCH,
         description=(
             "Episodes per held-out evaluation, run as one batch; as many as `ldectl eval` flies by default, so `best` "
             "is picked as precisely as it is later reported (ours)."
@@ -250,3 +260,22 @@ class ExperimentSpec(VersionedSpec):
     training: TrainingSpec = Field(default_factory=TrainingSpec, description="Trainer loop settings.")
     seed: int = Field(default=0, ge=0, description="Seed of everything random in training.")
     device: Literal["auto", "cpu", "cuda"] = Field(default="auto", description="Where tensors live; auto picks CUDA when present.")
+
+    @field_validator("name")
+    @classmethod
+    def _run_label(cls, name: str | None) -> str | None:
+        # the name becomes the run's label: the rule `train --name` applies, so `validate` refuses what train would
+        if name is not None and (problem := label_problem(name)) is not None:
+            raise ValueError(f"name {problem}; {LABEL_RULE}")
+        return name
+
+    @model_validator(mode="after")
+    def _training_seeds_fit(self) -> ExperimentSpec:
+        last = self.training.train_seed_offset + (self.seed + 1) * SEEDS_PER_EXPERIMENT - 1
+        if last > SEED_MAX:
+            raise FieldError(
+                "seed",
+                f"seed {self.seed} with train_seed_offset {self.training.train_seed_offset} gives training episode seeds "
+                f"past 2^63 - 1; use a smaller seed or train_seed_offset",
+            )
+        return self

@@ -21,10 +21,12 @@ from typing import Any, Literal, get_args
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from ldectl.errors import SpecError
+from ldectl.bounded_read import UnreadableFile, read_bounded
+from ldectl.errors import SpecError, clip_repr
 from ldectl.specs.base import FieldError
 from ldectl.specs.experiment import ExperimentSpec
 from ldectl.specs.formation import FORMATION_KINDS, FormationSpec, formation_adapter
+from ldectl.specs.limits import MAX_SPEC_NODES
 from ldectl.specs.scenario import FixedScenarioSpec, RandomScenarioSpec, scenario_adapter
 
 SpecKind = Literal["scenario", "formation", "experiment"]
@@ -47,26 +49,86 @@ def shipped_names(which: str) -> list[str]:
 
 
 def read_yaml(path: Path) -> Any:
-    """Parse a YAML file with the safe loader; errors name the file, line and column."""
+    """Parse a YAML file with the safe loader; errors name the file, line and column.
+
+    Only a regular file of at most ``MAX_SPEC_BYTES`` is read: a FIFO, a
+    device such as ``/dev/zero`` or a folder is refused without blocking
+    (see :mod:`ldectl.bounded_read`).
+    """
     try:
-        if path.is_dir():
-            raise SpecError(f"{path}", "is a folder", "give a YAML file")
-        if path.stat().st_size > MAX_SPEC_BYTES:
-            raise SpecError(f"{path}", "file too large", f"a spec file is at most {MAX_SPEC_BYTES // 1024 // 1024} MiB")
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise SpecError(f"{path}", "file not found", "check the path") from None
+        data = read_bounded(path, MAX_SPEC_BYTES)
+    except UnreadableFile as exc:
+        if exc.missing:
+            raise SpecError(f"{path}", "file not found", "check the path") from None
+        if exc.reason.startswith("larger than"):
+            raise SpecError(f"{path}", "file too large", f"a spec file is at most {MAX_SPEC_BYTES // 1024 // 1024} MiB") from None
+        raise SpecError(f"{path}", exc.reason, "give a YAML file") from None
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise SpecError(f"{path}", f"byte {exc.start}", "not UTF-8 text; save the file as UTF-8") from None
-    except OSError as exc:
-        raise SpecError(f"{path}", "cannot read file", exc.strerror or str(exc)) from None
     return parse_yaml_text(text, str(path))
 
 
+class _TooManyNodes(yaml.YAMLError):
+    """A document that expands (aliases counted at every use) past MAX_SPEC_NODES values, or refers to itself."""
+
+
+class _BoundedSafeLoader(yaml.SafeLoader):
+    """The safe loader, refusing a document whose aliases would expand it past ``MAX_SPEC_NODES`` values.
+
+    PyYAML shares the object an alias names, so a few hundred bytes of nested
+    aliases (a "billion laughs") load in a millisecond; the cost comes later,
+    when validation and error messages walk the expansion. The node graph is
+    measured right after composing, each shared node counted at every use
+    (memoised, so the measuring itself is linear in the file), and an alias
+    cycle is refused outright.
+    """
+
+    def get_single_node(self) -> Any:
+        node = super().get_single_node()
+        if node is not None:
+            _expanded_size(node)
+        return node
+
+
+def _expanded_size(root: yaml.Node) -> int:
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+
+    def size(node: yaml.Node) -> int:
+        key = id(node)
+        if key in sizes:
+            return sizes[key]
+        if key in open_nodes:
+            raise _TooManyNodes("an alias refers to a value that contains it; a spec cannot be recursive")
+        open_nodes.add(key)
+        total = 1
+        if isinstance(node, yaml.SequenceNode):
+            total += sum(size(child) for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            total += sum(size(k) + size(v) for k, v in node.value)
+        open_nodes.discard(key)
+        if total > MAX_SPEC_NODES:
+            raise _TooManyNodes(
+                f"the document expands to more than {MAX_SPEC_NODES} values (aliases count at every use); a spec needs far fewer"
+            )
+        sizes[key] = total
+        return total
+
+    return size(root)
+
+
 def parse_yaml_text(text: str, where: str) -> Any:
-    """``yaml.safe_load`` with every failure turned into a SpecError that gives line and column."""
+    """Safe-load YAML with every failure turned into a SpecError that gives line and column.
+
+    Documents that expand past ``MAX_SPEC_NODES`` values (see
+    :class:`_BoundedSafeLoader`) are refused before anything is built from them.
+    """
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_BoundedSafeLoader)
+    except _TooManyNodes as exc:
+        raise SpecError(where, "YAML", str(exc)) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         pos = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "YAML"
@@ -83,7 +145,7 @@ def parse_yaml_text(text: str, where: str) -> Any:
         raise SpecError(where, _bad_value_position(text), f"malformed YAML value: {exc}") from None
 
 
-class _MarkedSafeLoader(yaml.SafeLoader):
+class _MarkedSafeLoader(_BoundedSafeLoader):
     """The safe loader, reporting where a value failed to construct (only used to locate an error)."""
 
     def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
@@ -95,7 +157,7 @@ class _MarkedSafeLoader(yaml.SafeLoader):
 
 def _bad_value_position(text: str) -> str:
     try:
-        yaml.load(text, Loader=_MarkedSafeLoader)  # a SafeLoader subclass: the safe constructors only
+        yaml.load(text, Loader=_MarkedSafeLoader)  # a SafeLoader subclass: the safe constructors only, bounded
     except yaml.MarkedYAMLError as exc:
         if exc.problem_mark is not None:
             return f"line {exc.problem_mark.line + 1}, column {exc.problem_mark.column + 1}"
@@ -275,8 +337,7 @@ def _show_part(part: object) -> str:
 
 
 def _short_repr(value: object, limit: int = 60) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    return clip_repr(value, limit)  # never the whole repr: the input may be large
 
 
 def build(data: Any, kind: SpecKind, where: str) -> BaseModel:

@@ -26,8 +26,9 @@ from typing import Any
 
 from pydantic import BaseModel, TypeAdapter, ValidationError
 
-from ldectl.errors import CheckpointError, SpecError, UsageError
-from ldectl.specs.checks import check_pair
+from ldectl.errors import CheckpointError, SpecError, UsageError, clip_repr
+from ldectl.names import LABEL_RULE, label_problem
+from ldectl.specs.checks import check_pair, check_training_batches
 from ldectl.specs.experiment import ALGORITHM_NAMES, ALGORITHM_SPECS, AlgorithmSpec, BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import load_experiment, load_formation, load_scenario, parse_yaml_text, spec_label, validation_error
 from ldectl.specs.presets import PRESETS, revalidate
@@ -62,6 +63,8 @@ def resolve_experiment(config: Path | None, overrides: TrainOverrides | None = N
     overrides = overrides or TrainOverrides()
     if overrides.steps is not None and overrides.episodes is not None:
         raise UsageError("--steps and --episodes both given", "train", "give one budget")
+    if overrides.name is not None and (problem := label_problem(overrides.name)) is not None:
+        raise UsageError(f"run label {clip_repr(overrides.name)} {problem}", "--name", LABEL_RULE)
     spec = load_experiment(config) if config is not None else ExperimentSpec()
     base_dir = config.parent if config is not None else None
     # the config's own references are read beside it; a flag's are the user's, read from the working directory
@@ -102,7 +105,8 @@ def switch_algorithm(current: BaseModel, kind: str) -> BaseModel:
 
 
 def inline_specs(spec: ExperimentSpec, *, base_dir: Path | None = None, where: str = "experiment") -> ExperimentSpec:
-    """``spec`` with its scenario and formation loaded inline, named, and checked as a pair.
+    """``spec`` with its scenario and formation loaded inline, named, and checked as a pair and for its batch
+    sizes (:func:`~ldectl.specs.checks.check_training_batches`).
 
     A scenario or formation without a name takes the label of its reference
     (file stem or shipped name) or its kind.
@@ -114,9 +118,10 @@ def inline_specs(spec: ExperimentSpec, *, base_dir: Path | None = None, where: s
     if getattr(formation, "name", None) is None:
         label = spec_label(spec.formation) if isinstance(spec.formation, str) else f"{formation.kind}-{formation.n_slots}"
         formation = formation.model_copy(update={"name": label})
-    if scenario is spec.scenario and formation is spec.formation:
-        return spec
-    return spec.model_copy(update={"scenario": scenario, "formation": formation})
+    if scenario is not spec.scenario or formation is not spec.formation:
+        spec = spec.model_copy(update={"scenario": scenario, "formation": formation})
+    check_training_batches(spec, where)
+    return spec
 
 
 def resolve_pair(
@@ -195,8 +200,14 @@ def spec_from_text(text: str, where: str) -> ExperimentSpec:
     Raises:
         CheckpointError: the text is not a spec this version can read.
     """
+    data: Any = None
     try:
-        spec = ExperimentSpec.model_validate(parse_yaml_text(text, where))
+        data = parse_yaml_text(text, where)
+        return inline_specs(ExperimentSpec.model_validate(data), where=where)
+    except SpecError as exc:
+        reason = exc.line()
+    except ValidationError as exc:
+        reason = validation_error(exc, where, data).line()
     except Exception as exc:  # a spec this ldectl cannot read: the file is damaged or from another version
-        raise CheckpointError(f"stored experiment spec is unreadable: {exc}", where, "retrain the run") from exc
-    return inline_specs(spec, where=where)
+        reason = f"{type(exc).__name__}: {exc}"
+    raise CheckpointError(f"stored experiment spec is unreadable ({reason})", where, "retrain the run")

@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import Field, TypeAdapter, model_validator
 
 from ldectl.specs.base import FieldError, SpecModel, Vec3, VersionedSpec
+from ldectl.specs.limits import MAX_EPISODE_STEPS, MAX_SPEED, MIN_DT
 from ldectl.specs.obstacles import MOTION_KINDS, ObstacleSpec
 
 REWARD_TERMS = ("global", "collision", "obstacle", "boundary", "arrival")
@@ -48,7 +49,7 @@ class AirspaceSpec(SpecModel):
 class DroneSpec(SpecModel):
     """Drone body, speed limit, sensing and action space."""
 
-    v_max: float = Field(default=10.0, gt=0.0, description="Speed limit in m/s (paper).")
+    v_max: float = Field(default=10.0, gt=0.0, le=MAX_SPEED, description="Speed limit in m/s (paper).")
     v_min: float = Field(default=0.0, ge=0.0, description="Lower bound of each axis in the `box` action space (paper; 0 allows hovering).")
     body_radius: float = Field(default=0.25, gt=0.0, description="Body radius r_d in metres (paper).")
     collision_distance: float = Field(default=0.5, gt=0.0, description="Two drones closer than this collide, metres (paper).")
@@ -189,12 +190,28 @@ class EnergySpec(SpecModel):
 class EpisodeSpec(SpecModel):
     """Time step and episode end."""
 
-    dt: float = Field(default=0.1, gt=0.0, description="Time step in seconds (paper).")
-    t_max: float = Field(default=40.0, gt=0.0, description="Episode limit in seconds (paper: 40 s = 400 steps).")
+    dt: float = Field(default=0.1, ge=MIN_DT, description="Time step in seconds (paper).")
+    t_max: float = Field(
+        default=40.0, gt=0.0,
+        description=f"Episode limit in seconds (paper: 40 s = 400 steps); t_max / dt is at most {MAX_EPISODE_STEPS} steps.",
+    )
     hold_time: float = Field(default=1.0, ge=0.0, description="The episode ends early once every drone has held its slot this long, seconds (ours).")
     end_when_held: bool = Field(
         default=True, description="End early when the whole swarm has held its slots for `hold_time` (ours)."
     )
+
+    @model_validator(mode="after")
+    def _steps_bounded(self) -> EpisodeSpec:
+        # compared as floats first: t_max / dt may be inf, which round() cannot turn into an int
+        for name, seconds in (("t_max", self.t_max), ("hold_time", self.hold_time)):
+            steps = seconds / self.dt
+            if not steps <= MAX_EPISODE_STEPS:
+                raise FieldError(
+                    name, f"{name} / dt = {steps:.3g} steps exceeds {MAX_EPISODE_STEPS}; shorten {name} or lengthen dt"
+                )
+        if self.max_steps < 1:
+            raise FieldError("dt", f"dt {self.dt} s is longer than t_max {self.t_max} s; an episode needs at least one step")
+        return self
 
     @property
     def max_steps(self) -> int:

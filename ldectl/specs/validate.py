@@ -16,7 +16,7 @@ from typing import Any
 from ldectl.errors import SpecError
 from ldectl.specs.experiment import ExperimentSpec
 from ldectl.specs.loading import SpecKind, build, detect_kind, read_yaml
-from ldectl.specs.resolve import resolve_pair
+from ldectl.specs.resolve import inline_specs
 
 YAML_SUFFIXES = (".yaml", ".yml")
 
@@ -42,8 +42,8 @@ def validate_file(path: Path) -> FileCheck:
         data = read_yaml(path)
         kind = detect_kind(data, str(path))
         spec = build(data, kind, str(path))
-        if isinstance(spec, ExperimentSpec):
-            resolve_pair(spec.scenario, spec.formation, base_dir=path.parent, where=str(path))
+        if isinstance(spec, ExperimentSpec):  # resolved as `train --config` does: the pair and the batch sizes
+            inline_specs(spec, base_dir=path.parent, where=str(path))
     except SpecError as exc:
         return FileCheck(str(path), kind, False, exc.line(), exc)
     return FileCheck(str(path), kind, True)

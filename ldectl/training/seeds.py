@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ldectl.specs.limits import SEEDS_PER_EXPERIMENT
+
 STREAM_INIT, STREAM_EXPLORE, STREAM_REPLAY = 1, 2, 3
-SEEDS_PER_EXPERIMENT = 2**32
+__all__ = ["SEEDS_PER_EXPERIMENT", "STREAM_EXPLORE", "STREAM_INIT", "STREAM_REPLAY", "derive_seed"]
 
 
 def derive_seed(seed: int, stream: int) -> int:
