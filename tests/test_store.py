@@ -320,7 +320,7 @@ def test_registry_open_refusals(tmp_path: Path) -> None:
     Registry(shipped).open()
     assert (shipped / "FORMAT").is_file()
 
-    with pytest.raises(CheckpointError, match="registry not found"):
+    with pytest.raises(RunNotFoundError, match="registry not found"):  # exit 5 in every command
         Registry(tmp_path / "absent").open(create=False)
 
 
@@ -470,7 +470,8 @@ def test_busy_index_never_fails_a_job(tmp_path: Path, caplog: pytest.LogCaptureF
         blocker.close()
     assert "unavailable" in caplog.text
     assert json.loads(run.manifest_path.read_text())["status"] == "running"
-    assert registry.list_runs()[0]["status"] == "running"  # the stale row is noticed and rebuilt
+    with run.writer_lock():  # a live writer: the run lists as running (a dead one's would list as interrupted)
+        assert registry.list_runs()[0]["status"] == "running"  # the stale row is noticed and rebuilt
 
 
 def test_importing_the_registry_does_not_import_torch() -> None:

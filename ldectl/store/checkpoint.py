@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import re
+import secrets
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,10 @@ import torch
 
 import ldectl
 from ldectl.errors import CheckpointError
+from ldectl.store.disk import writing
 from ldectl.store.durable import fsync_dir, fsync_file
+from ldectl.store.faults import fault_point
+from ldectl.store.hdf5_checks import check_declared_size
 
 FORMAT_NAME = "ldectl.checkpoint"
 FORMAT_VERSION = "1.0"
@@ -43,13 +47,15 @@ TRAINING_CHECKPOINT = "training"  # the ``kind`` attribute of a run's checkpoint
 
 AttrValue = str | int | float | bool
 _RESERVED_ATTRS = frozenset({"format", "format_version", "ldectl_version", "content_sha256"})
-_NAME_PART = re.compile(r"^[A-Za-z0-9_.:+-]+$")
-_BLOB_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,128}$")
-_VERSION = re.compile(r"^(\d+)\.(\d+)$")
+_NAME_PART = re.compile(r"^[A-Za-z0-9_.:+-]+\Z")
+_BLOB_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,128}\Z")
+_VERSION = re.compile(r"^(\d+)\.(\d+)\Z")
 _TENSOR_KINDS = frozenset("biufc")  # bool, signed, unsigned, float, complex
 _HASH_DOMAIN = b"ldectl.checkpoint.content/1"
 
-_FIX_DAMAGED = "restore the file from a backup or resume from an older checkpoint"
+_FIX_DAMAGED = (
+    "restore the file from a backup, or use an older checkpoint with --checkpoint step_N (listed by `ldectl runs show RUN_ID`)"
+)
 
 
 @dataclass
@@ -82,8 +88,11 @@ def save_checkpoint(
 ) -> str:
     """Write a checkpoint atomically and return its ``content_sha256``.
 
-    The file is written to ``<path>.h5.tmp`` beside the target, fsynced and then
-    renamed over ``path``, so a reader sees either no file or a whole one.
+    The file is written to a temporary file of a unique name beside the target
+    (``.<name>.<pid>-<random>.tmp``), fsynced and then renamed over ``path``,
+    so a reader sees either no file or a whole one, and two writers never
+    share a temporary file. A failed write (a full or read-only disk) leaves
+    nothing behind and raises :class:`~ldectl.errors.DiskError`.
     Checkpoints are write-once: an existing ``path`` is refused unless
     ``overwrite`` is true. Tensors are copied to CPU; their dtype and shape
     round-trip exactly (bfloat16 is not supported).
@@ -104,28 +113,42 @@ def save_checkpoint(
     digest = _content_digest(root_attrs, arrays, spec_text, blob_texts)
     root_attrs["content_sha256"] = digest
 
-    tmp = path.with_suffix(".h5.tmp")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    training = attrs.get("kind") == TRAINING_CHECKPOINT  # the fault points name a run's checkpoints
     try:
-        with _open_h5(tmp, "w") as f:
-            for name, value in root_attrs.items():
-                f.attrs[name] = value
-            tensor_group = f.create_group("tensors")
-            for key in sorted(arrays):
-                tensor_group.create_dataset(key, data=arrays[key])
-            text_dtype = h5py.string_dtype("utf-8")
-            f.create_dataset("spec", data=spec_text, dtype=text_dtype)
-            blob_group = f.create_group("json")
-            for name in sorted(blob_texts):
-                blob_group.create_dataset(name, data=blob_texts[name], dtype=text_dtype)
-            f.flush()
-        fsync_file(tmp)
-        os.replace(tmp, path)
+        with writing(path, "write a checkpoint"):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _write_file(tmp, root_attrs, arrays, spec_text, blob_texts)
+            fsync_file(tmp)
+            if training:
+                fault_point("checkpoint.temp_written", tmp)
+            os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
+    if training:
+        fault_point("checkpoint.renamed", path)
     return digest
+
+
+def _write_file(
+    tmp: Path, root_attrs: Mapping[str, AttrValue], arrays: Mapping[str, np.ndarray], spec_text: str,
+    blob_texts: Mapping[str, str],
+) -> None:
+    """Write the checkpoint layout into the new file ``tmp``."""
+    with _open_h5(tmp, "w") as f:
+        for name, value in root_attrs.items():
+            f.attrs[name] = value
+        tensor_group = f.create_group("tensors")
+        for key in sorted(arrays):
+            tensor_group.create_dataset(key, data=arrays[key])
+        text_dtype = h5py.string_dtype("utf-8")
+        f.create_dataset("spec", data=spec_text, dtype=text_dtype)
+        blob_group = f.create_group("json")
+        for name in sorted(blob_texts):
+            blob_group.create_dataset(name, data=blob_texts[name], dtype=text_dtype)
+        f.flush()
 
 
 def _to_array(key: str, value: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -227,7 +250,10 @@ def load_checkpoint(path: Path, *, device: str | torch.device = "cpu") -> Checkp
 
     Refused: a missing or non-HDF5 or truncated file, a foreign ``format``, a
     newer major ``format_version``, any external link, soft link, external or
-    virtual dataset storage (a checkpoint must never read other files), and a
+    virtual dataset storage (a checkpoint must never read other files),
+    datasets that declare more bytes than the file holds or that are filtered
+    (see :func:`check_declared_size`: checked before any data is read, so a
+    few crafted bytes cannot make the reader allocate gigabytes), and a
     content hash that does not match the data.
     """
     path = Path(path)
@@ -245,6 +271,7 @@ def load_checkpoint(path: Path, *, device: str | torch.device = "cpu") -> Checkp
             _check_format({k: raw_attrs[k] for k in ("format", "format_version") if k in raw_attrs}, where)
             attrs = {name: _attr_value(value) for name, value in raw_attrs.items()}
             _refuse_foreign_storage(f, where)
+            check_declared_size(f, path.stat().st_size, where, _FIX_DAMAGED)
             arrays = {key: _read_array(ds) for key, ds in _datasets(f, "tensors")}
             spec_text = _read_text(f, "spec")
             blob_texts = {name: _read_text(f["json"], name) for name in _member_names(f, "json")}

@@ -37,9 +37,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 import ldectl
-from ldectl.errors import CheckpointError, RunNotFoundError, UsageError
+from ldectl.bounded_read import UnreadableFile, read_bounded, read_bounded_stat
+from ldectl.errors import CheckpointError, RunNotFoundError, UsageError, clip_repr
+from ldectl.names import LABEL_RE, LABEL_RULE, RUN_ID_RE, RUN_KEY_RE, label_problem
+from ldectl.store.disk import writing
 from ldectl.store.durable import fsync_dir
+from ldectl.store.faults import fault_point
 from ldectl.store.index import RunIndex
+from ldectl.store.manifest_check import check_manifest
+from ldectl.store.writer_lock import WriterLock, writer_alive
 
 logger = logging.getLogger(__name__)
 
@@ -48,11 +54,13 @@ FORMAT_TEXT = f"ldectl-registry {REGISTRY_FORMAT_MAJOR}"
 MANIFEST_SCHEMA_VERSION = 1
 RUN_STATUSES = ("created", "running", "interrupted", "finished", "failed")
 
-RUN_ID_RE = re.compile(r"^\d{8}T\d{6}Z-[0-9a-f]{6}$")
-LABEL_RE = re.compile(r"^[A-Za-z0-9._-]{1,128}$")
-RUN_KEY_RE = re.compile(r"^[A-Za-z0-9._:=+-]{1,256}$")
-_FORMAT_RE = re.compile(r"^ldectl-registry (\d+)(?:\.\d+)?$")
-_STEP_FILE_RE = re.compile(r"^step_(\d+)\.h5$")
+__all__ = ["LABEL_RE", "RUN_ID_RE", "RUN_KEY_RE", "RUN_STATUSES", "Registry", "Run", "new_run_id", "validate_label"]
+_FORMAT_RE = re.compile(r"^ldectl-registry (\d+)(?:\.\d+)?\Z")
+_STEP_FILE_RE = re.compile(r"^step_(\d+)\.h5\Z")
+_CHECKPOINT_CHOICE_RE = re.compile(r"^step_(\d{1,19})\Z")
+MAX_MANIFEST_BYTES = 64 * 2**20  # a manifest is kilobytes; thousands of evals stay far below this (ours)
+MAX_METRICS_BYTES = 1 * 2**30  # metrics.jsonl of a very long run is megabytes (ours)
+MAX_RUN_SPEC_BYTES = 4 * 2**20  # as for any spec file (ours)
 # What a registry folder may hold before it has a FORMAT file (the repo ships
 # registry/README.md); anything else means the user pointed at the wrong folder.
 _REGISTRY_ENTRIES = frozenset(
@@ -80,15 +88,12 @@ def new_run_id(now: datetime) -> str:
 
 
 def validate_label(name: str) -> str:
-    """Return ``name`` if it is a valid user label, else raise UsageError."""
-    if not isinstance(name, str) or not LABEL_RE.match(name):
-        raise UsageError(
-            f"run label {name!r} is invalid",
-            "--name",
-            "use 1-128 characters from A-Z a-z 0-9 . _ -",
-        )
-    if RUN_ID_RE.match(name):
-        raise UsageError(f"run label {name!r} looks like a run id", "--name", "pick a label that is not a run id")
+    """Return ``name`` if it is a valid user label (see :mod:`ldectl.names`), else raise UsageError."""
+    problem = label_problem(name)
+    if problem == "looks like a run id":
+        raise UsageError(f"run label {clip_repr(name)} looks like a run id", "--name", "pick a label that is not a run id")
+    if problem is not None:
+        raise UsageError(f"run label {clip_repr(name)} is invalid", "--name", LABEL_RULE)
     return name
 
 
@@ -114,12 +119,15 @@ class Registry:
 
         Refused (CheckpointError): a FORMAT of another major version, or a
         non-empty folder without FORMAT that holds things a registry does not.
+        Without ``create``, a missing folder is RunNotFoundError (exit 5 in every
+        command: no registry, so no run of that name).
         """
         where = str(self.root)
         if not self.root.exists():
             if not create:
-                raise CheckpointError("registry not found", where, "pass --registry DIR, or train a run to create it")
-            self.root.mkdir(parents=True, exist_ok=True)
+                raise RunNotFoundError("registry not found", where, "pass --registry DIR, or train a run to create it")
+            with writing(self.root, "create the registry folder"):
+                self.root.mkdir(parents=True, exist_ok=True)
         if not self.root.is_dir():
             raise CheckpointError("registry root is not a directory", where, "pass a directory to --registry")
         marker = self.root / "FORMAT"
@@ -134,7 +142,8 @@ class Registry:
                     "pass an empty directory or an existing registry to --registry",
                 )
             if create:
-                _atomic_write_text(marker, FORMAT_TEXT + "\n")
+                with writing(marker, "create the registry"):
+                    _atomic_write_text(marker, FORMAT_TEXT + "\n")
         self._checked = True
         return self
 
@@ -159,12 +168,12 @@ class Registry:
         if name is not None:
             validate_label(name)
         if run_key is not None and (not isinstance(run_key, str) or not RUN_KEY_RE.match(run_key)):
-            raise UsageError(f"run key {run_key!r} is invalid", "run_key", f"match {RUN_KEY_RE.pattern}")
+            raise UsageError(f"run key {clip_repr(run_key)} is invalid", "run_key", f"match {RUN_KEY_RE.pattern}")
         if isinstance(seed, bool) or not isinstance(seed, int) or not -(2**63) <= seed < 2**63:
-            raise UsageError(f"seed {seed!r} is not a 64-bit integer", "--seed", "pass an integer seed")
+            raise UsageError(f"seed {clip_repr(seed)} is not a 64-bit integer", "--seed", "pass an integer seed")
         for field_name, value in (("algo", algo), ("scenario", scenario), ("formation", formation)):
             if not isinstance(value, str) or not value:
-                raise UsageError(f"{field_name} {value!r} is not a non-empty string", field_name, "")
+                raise UsageError(f"{field_name} {clip_repr(value)} is not a non-empty string", field_name, "")
         self.open(create=True)
         if run_key is not None and (existing := self.find_by_key(run_key)) is not None:
             raise UsageError(
@@ -173,22 +182,25 @@ class Registry:
                 f"resume it with `--resume {existing.id}`",
             )
 
-        self.runs_dir.mkdir(exist_ok=True)
-        for _ in range(64):
-            now = self.clock()
-            run_id = new_run_id(now)
-            run_dir = self.runs_dir / run_id
-            try:
-                run_dir.mkdir(exist_ok=False)
-                break
-            except FileExistsError:
-                continue
-        else:
-            raise CheckpointError("cannot allocate a unique run id", str(self.runs_dir), "retry the command")
+        with writing(self.runs_dir, "create a run folder"):
+            self.runs_dir.mkdir(exist_ok=True)
+            for _ in range(64):
+                now = self.clock()
+                run_id = new_run_id(now)
+                run_dir = self.runs_dir / run_id
+                try:
+                    run_dir.mkdir(exist_ok=False)
+                    break
+                except FileExistsError:
+                    continue
+            else:
+                raise CheckpointError("cannot allocate a unique run id", str(self.runs_dir), "retry the command")
+        fault_point("run.folder_created", run_dir)
 
-        (run_dir / "checkpoints").mkdir()
-        (run_dir / "evals").mkdir()
-        _write_once_text(run_dir / "spec.yaml", spec_text)
+        with writing(run_dir, "write the new run's files"):
+            (run_dir / "checkpoints").mkdir()
+            (run_dir / "evals").mkdir()
+            _write_once_text(run_dir / "spec.yaml", spec_text)
         stamp = _iso(now)
         manifest: dict[str, Any] = {
             "schema_version": MANIFEST_SCHEMA_VERSION,
@@ -210,8 +222,11 @@ class Registry:
             "spec_hash": hashlib.sha256(spec_text.encode()).hexdigest(),
             "ldectl_version": ldectl.__version__,
         }
-        _atomic_write_text(run_dir / "manifest.json", _dump_manifest(manifest))
-        self.index.upsert(manifest, _stamp(os.stat(run_dir / "manifest.json")))
+        with writing(run_dir / "manifest.json", "write the new run's manifest"):
+            _atomic_write_text(run_dir / "manifest.json", _dump_manifest(manifest))
+            file_stamp = _stamp(os.stat(run_dir / "manifest.json"))
+        fault_point("run.created", run_dir)
+        self.index.upsert(manifest, file_stamp)
         return Run(self, run_id, manifest)
 
     def get(self, run_id_or_name: str) -> Run:
@@ -240,26 +255,27 @@ class Registry:
         return Run.load(self, ids[0]) if ids else None
 
     def list_runs(self) -> list[dict[str, Any]]:
-        """Every readable manifest, sorted by run id.
+        """Every readable manifest, sorted by run id, with a dead writer's ``running`` shown as ``interrupted``.
 
         Served from the index when its stamps match the manifests on disk;
         otherwise the manifests are read and the index rebuilt from them (a
-        failed rebuild is only logged).
+        failed rebuild is only logged). A run whose manifest says ``running``
+        while no process holds its writer lock (see :mod:`ldectl.store.writer_lock`)
+        lists as ``interrupted``, with ``"stale_lock": true``.
         """
         self._ensure_open()
         if not self.runs_dir.is_dir():
             return []
         on_disk = self._manifest_stamps()
-        if self.index.stamps() == on_disk:
-            manifests = self.index.manifests()
-            if manifests is not None:
-                return manifests
-        rows = self._read_manifests(on_disk)
-        try:
-            self.index.rebuild(rows)
-        except sqlite3.Error as exc:
-            logger.warning("cannot rebuild run index %s: %s", self.index.path, exc)
-        return [manifest for manifest, _ in rows]
+        manifests = self.index.manifests() if self.index.stamps() == on_disk else None
+        if manifests is None:
+            rows = self._read_manifests(on_disk)
+            try:
+                self.index.rebuild(rows)
+            except sqlite3.Error as exc:
+                logger.warning("cannot rebuild run index %s: %s", self.index.path, exc)
+            manifests = [manifest for manifest, _ in rows]
+        return [_live_status(manifest, self.runs_dir / manifest["run_id"]) for manifest in manifests]
 
     def reindex(self) -> int:
         """Rebuild ``index.sqlite`` from the manifests; returns the number of runs indexed."""
@@ -275,20 +291,28 @@ class Registry:
             ) from exc
         return len(rows)
 
-    def remove(self, run_id_or_name: str) -> str:
-        """Delete a run's folder (by id, or by a unique label); returns the run id."""
+    def resolve_id(self, run_id_or_name: str) -> str:
+        """The run id ``run_id_or_name`` names, without reading its manifest when it is the id of a folder
+        (so a run whose creation was cut short, or whose manifest is damaged, can still be named)."""
         self._ensure_open()
         ref = run_id_or_name
         if isinstance(ref, str) and RUN_ID_RE.match(ref) and (self.runs_dir / ref).is_dir():
-            run_id = ref  # also removes a folder whose creation was interrupted
-        else:
-            run_id = self.get(ref).id
-        # Rename first so that a half-finished delete never looks like a run.
-        doomed = self.runs_dir / f".removing-{run_id}-{secrets.token_hex(4)}"
-        try:
-            os.rename(self.runs_dir / run_id, doomed)
-        except OSError as exc:
-            raise CheckpointError(f"cannot remove run {run_id}: {exc}", str(self.runs_dir / run_id), "") from exc
+            return ref
+        return self.get(ref).id
+
+    def remove(self, run_id_or_name: str) -> str:
+        """Delete a run's folder (by id, or by a unique label); returns the run id.
+
+        A folder without a readable manifest is removed too (by id). A run a
+        live process is writing is refused (:class:`~ldectl.store.writer_lock.RunBusyError`).
+        """
+        run_id = self.resolve_id(run_id_or_name)
+        run_dir = self.runs_dir / run_id
+        # Hold the writer lock while deleting, so no trainer starts on a half-deleted run.
+        with WriterLock(run_dir, run_id), writing(run_dir, f"remove run {run_id}"):
+            # Rename first so that a half-finished delete never looks like a run.
+            doomed = self.runs_dir / f".removing-{run_id}-{secrets.token_hex(4)}"
+            os.rename(run_dir, doomed)
         shutil.rmtree(doomed, ignore_errors=True)
         self.index.delete(run_id)
         return run_id
@@ -314,7 +338,7 @@ class Registry:
                 logger.warning("skipping run %s: %s", run_id, exc)
                 continue
             if manifest.get("run_id") != run_id:
-                logger.warning("skipping run %s: its manifest names run %r", run_id, manifest.get("run_id"))
+                logger.warning("skipping run %s: its manifest names run %s", run_id, clip_repr(manifest.get("run_id")))
                 continue
             rows.append((manifest, stamp))
         return rows
@@ -332,7 +356,7 @@ class Run:
     @classmethod
     def load(cls, registry: Registry, run_id: str) -> Run:
         path = registry.runs_dir / run_id / "manifest.json"
-        if not path.is_file():
+        if not os.path.lexists(path):
             raise CheckpointError(
                 f"run {run_id} has no manifest.json (its creation was interrupted)",
                 str(path.parent),
@@ -360,7 +384,19 @@ class Run:
         return self.manifest
 
     def spec_text(self) -> str:
-        return (self.dir / "spec.yaml").read_text(encoding="utf-8")
+        path = self.dir / "spec.yaml"
+        try:
+            return read_bounded(path, MAX_RUN_SPEC_BYTES).decode("utf-8")
+        except (UnreadableFile, UnicodeDecodeError) as exc:
+            raise CheckpointError(f"the run's spec.yaml cannot be read: {exc}", str(path), "retrain the run") from None
+
+    def status(self) -> str:
+        """The run's status as the registry shows it: a ``running`` run whose writer died is ``interrupted``."""
+        return str(_live_status(self._manifest, self.dir)["status"])
+
+    def writer_lock(self) -> WriterLock:
+        """The run's writer lock (not yet taken): ``with run.writer_lock(): ...`` while writing the run."""
+        return WriterLock(self.dir, self.id)
 
     # -- manifest -----------------------------------------------------------
 
@@ -385,12 +421,13 @@ class Run:
     def _modify(self, change: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
         # Read-modify-write under the run's lock, so an `eval` recording its
         # result cannot lose an update the trainer makes at the same moment.
-        with _locked(self.dir / ".manifest.lock"):
+        with writing(self.manifest_path, f"update the manifest of run {self.id}"), _locked(self.dir / ".manifest.lock"):
             manifest, _ = _read_manifest(self.manifest_path)
             change(manifest)
             manifest["updated_at"] = _iso(self.registry.clock())
             _atomic_write_text(self.manifest_path, _dump_manifest(manifest))
             stamp = _stamp(os.stat(self.manifest_path))
+        fault_point("manifest.updated", self.manifest_path)
         self._manifest = manifest
         self.registry.index.upsert(manifest, stamp)
         return self.manifest
@@ -402,7 +439,7 @@ class Run:
         if not isinstance(record, Mapping):
             raise TypeError(f"a metrics record is a mapping, not a {type(record).__name__}")
         line = json.dumps(dict(record), default=_json_default).encode() + b"\n"
-        with open(self.metrics_path, "a+b") as f:
+        with writing(self.metrics_path, f"append to the training log of run {self.id}"), open(self.metrics_path, "a+b") as f:
             size = f.seek(0, os.SEEK_END)
             if size:
                 f.seek(size - 1)
@@ -413,16 +450,21 @@ class Run:
 
     def read_metrics(self) -> list[dict[str, Any]]:
         """Every record in ``metrics.jsonl``; a truncated last line is dropped."""
-        if not self.metrics_path.is_file():
-            return []
-        lines = self.metrics_path.read_bytes().split(b"\n")
+        try:
+            data = read_bounded(self.metrics_path, MAX_METRICS_BYTES)
+        except UnreadableFile as exc:
+            if exc.missing:
+                return []
+            raise CheckpointError(f"the training log cannot be read: {exc.reason}", str(self.metrics_path),
+                                  "restore the file or remove it") from None
+        lines = data.split(b"\n")
         records = []
         for number, raw in enumerate(lines, start=1):
             if not raw.strip():
                 continue
             try:
                 record = json.loads(raw)
-            except ValueError:
+            except (ValueError, RecursionError):
                 if number < len(lines):  # not the unterminated tail: worth a word
                     logger.warning("skipping unreadable line %d of %s", number, self.metrics_path)
                 continue
@@ -437,7 +479,8 @@ class Run:
         if isinstance(step, bool) or not isinstance(step, int) or step < 0:
             raise ValueError(f"checkpoint step {step!r} is not a non-negative integer")
         folder = self.dir / "checkpoints"
-        folder.mkdir(exist_ok=True)
+        with writing(folder, f"create the checkpoints folder of run {self.id}"):
+            folder.mkdir(exist_ok=True)
         return folder / f"step_{step}.h5"
 
     def record_checkpoint(
@@ -481,6 +524,7 @@ class Run:
             manifest["step"] = step
 
         self._modify(point_at_new_file)
+        fault_point("checkpoint.recorded", path)
         self._prune_checkpoints(keep_last, upto_step=step)
 
     def _prune_checkpoints(self, keep_last: int, *, upto_step: int) -> None:
@@ -503,8 +547,9 @@ class Run:
         last_step = int(match.group(1)) if match else -1
         removed = [p for s, p in self._step_files() if s > last_step]
         removed += sorted((self.dir / "checkpoints").glob("*.tmp"))
-        for file in removed:
-            file.unlink(missing_ok=True)
+        with writing(self.dir / "checkpoints", f"remove unrecorded checkpoints of run {self.id}"):
+            for file in removed:
+                file.unlink(missing_ok=True)
         return removed
 
     def _step_files(self) -> list[tuple[int, Path]]:
@@ -514,11 +559,23 @@ class Run:
         found = [(_STEP_FILE_RE.match(p.name), p) for p in folder.iterdir()]
         return sorted((int(m.group(1)), p) for m, p in found if m)
 
-    def resolve_checkpoint(self, which: Literal["best", "last"] = "last") -> Path:
+    def checkpoint_steps(self) -> list[int]:
+        """The steps of the checkpoint files in the run folder, oldest first."""
+        return [step for step, _ in self._step_files()]
+
+    def resolve_checkpoint(self, which: Literal["best", "last"] | str = "last") -> Path:
         """The ``best`` or ``last`` checkpoint file (``best`` falls back to ``last``
-        for a run that never scored one)."""
-        if which not in ("best", "last"):
-            raise UsageError(f"checkpoint {which!r} is neither 'best' nor 'last'", "checkpoint", "")
+        for a run that never scored one), or ``step_<n>``: the file of step n, to
+        fly or resume an older intact checkpoint when ``last`` is damaged."""
+        if not isinstance(which, str) or (which not in ("best", "last") and not _CHECKPOINT_CHOICE_RE.match(which)):
+            raise UsageError(f"checkpoint {clip_repr(which)} is not best, last or step_<n>", "--checkpoint",
+                             "pass best, last, or step_N for a file listed by `ldectl runs show RUN_ID`")
+        if which.startswith("step_"):
+            path = self.dir / "checkpoints" / f"{which}.h5"
+            if not path.is_file():
+                steps = ", ".join(f"step_{s}" for s in self.checkpoint_steps()) or "none"
+                raise CheckpointError(f"run {self.id} has no checkpoint {which}", str(path.parent), f"its checkpoints: {steps}")
+            return path
         pointers = self.refresh().get("checkpoints") or {}
         relative = pointers.get(which) or pointers.get("last")
         if not relative:
@@ -537,7 +594,8 @@ class Run:
     def new_eval_path(self) -> tuple[str, Path]:
         """A fresh ``(eval_id, evals/<eval_id>.h5)`` for an evaluation to write."""
         folder = self.dir / "evals"
-        folder.mkdir(exist_ok=True)
+        with writing(folder, f"create the evals folder of run {self.id}"):
+            folder.mkdir(exist_ok=True)
         while True:
             eval_id = new_run_id(self.registry.clock())
             path = folder / f"{eval_id}.h5"
@@ -583,7 +641,11 @@ class Run:
 
 
 def _check_marker(marker: Path) -> None:
-    text = marker.read_text(encoding="utf-8", errors="replace").strip()
+    try:
+        text = read_bounded(marker, 256).decode("utf-8", errors="replace").strip()
+    except UnreadableFile as exc:
+        raise CheckpointError(f"the registry's FORMAT file cannot be read: {exc.reason}", str(marker),
+                              f"restore it to {FORMAT_TEXT!r} or pass another --registry") from None
     match = _FORMAT_RE.match(text)
     if match is None:
         raise CheckpointError(
@@ -611,24 +673,36 @@ def _allowed_before_marker(name: str) -> bool:
 
 
 def _read_manifest(path: Path) -> tuple[dict[str, Any], str]:
-    """The manifest and the stamp of the very file it was read from."""
-    with open(path, "rb") as f:
-        stamp = _stamp(os.fstat(f.fileno()))
-        data = f.read()
+    """The manifest and the stamp of the very file it was read from, its fields checked (see
+    :mod:`ldectl.store.manifest_check`); every refusal is a CheckpointError naming the file."""
+    try:
+        data, st = read_bounded_stat(path, MAX_MANIFEST_BYTES)
+    except UnreadableFile as exc:
+        raise CheckpointError(f"manifest cannot be read: {exc.reason}", str(path), "restore the file") from None
+    stamp = _stamp(st)
     try:
         manifest = json.loads(data)
-    except ValueError as exc:
-        raise CheckpointError(f"manifest is not valid JSON: {exc}", str(path), "restore the file") from exc
+    except (ValueError, RecursionError) as exc:
+        reason = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
+        raise CheckpointError(f"manifest is not valid JSON: {reason}", str(path), "restore the file") from None
     if not isinstance(manifest, dict):
         raise CheckpointError("manifest is not a JSON object", str(path), "restore the file")
     version = manifest.get("schema_version")
-    if not isinstance(version, int) or version > MANIFEST_SCHEMA_VERSION:
+    if isinstance(version, bool) or not isinstance(version, int) or not 1 <= version <= MANIFEST_SCHEMA_VERSION:
         raise CheckpointError(
-            f"manifest schema_version {version!r} is not supported (this ldectl reads {MANIFEST_SCHEMA_VERSION})",
+            f"manifest schema_version {clip_repr(version)} is not supported (this ldectl reads {MANIFEST_SCHEMA_VERSION})",
             str(path),
             "upgrade ldectl",
         )
+    check_manifest(manifest, str(path), RUN_STATUSES)
     return manifest, stamp
+
+
+def _live_status(manifest: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """``manifest``, or a copy saying ``interrupted`` (and ``stale_lock``) when it says ``running`` but its writer is gone."""
+    if manifest.get("status") != "running" or writer_alive(run_dir) is not False:
+        return manifest
+    return {**manifest, "status": "interrupted", "stale_lock": True}
 
 
 def _stamp(st: os.stat_result) -> str:

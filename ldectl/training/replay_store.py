@@ -14,6 +14,8 @@ import torch
 
 from ldectl.errors import CheckpointError
 from ldectl.store.checkpoint import load_checkpoint, save_checkpoint
+from ldectl.store.disk import writing
+from ldectl.store.faults import fault_point
 from ldectl.training.replay import ReplayBuffer
 
 
@@ -46,7 +48,8 @@ class ReplaySegments:
             slots = torch.arange(first, total_added) % replay.capacity
             rows = {key: value[slots.to(value.device)] for key, value in state.items() if key.startswith("data/")}
             name = f"seg_{first}.h5"
-            self.folder.mkdir(parents=True, exist_ok=True)
+            with writing(self.folder, "create the replay folder"):
+                self.folder.mkdir(parents=True, exist_ok=True)
             digest = save_checkpoint(
                 self.folder / name,
                 tensors=rows,
@@ -54,6 +57,7 @@ class ReplaySegments:
                 spec_text="",
             )
             self.segments.append({"name": name, "sha256": digest, "start": first, "count": total_added - first})
+            fault_point("replay.segment_sealed", self.folder / name)
         self.segments = [s for s in self.segments if s["start"] + s["count"] > window_start]
         self.total_added = total_added
         return {"total_added": total_added, "segments": list(self.segments)}
@@ -71,8 +75,11 @@ class ReplaySegments:
         self.total_added = int(blob["total_added"])
         listed = {s["name"] for s in self.segments}
         for path in self.folder.glob("seg_*.h5"):  # written after the checkpoint by a run that then crashed
-            if path.name not in listed and int(path.stem.split("_")[1]) >= self.total_added:
+            start = path.stem.split("_", 1)[1]
+            if path.name not in listed and start.isdigit() and int(start) >= self.total_added:
                 path.unlink(missing_ok=True)
+        for path in self.folder.glob(".seg_*.tmp"):  # a segment's temporary file, left by a crash mid-write
+            path.unlink(missing_ok=True)
         size = min(self.total_added, replay.capacity)
         window_start = self.total_added - size
         parts: dict[str, list[torch.Tensor]] = {}
