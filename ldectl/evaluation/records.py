@@ -6,6 +6,7 @@ import math
 from typing import Any
 
 from ldectl.evaluation.runner import EvalResult, write_eval_records
+from ldectl.store.faults import fault_point
 from ldectl.store.registry import Run
 
 
@@ -19,11 +20,20 @@ def metric_means(metrics: dict[str, dict[str, Any]]) -> dict[str, float | None]:
 
 
 def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: str) -> str:
-    """Store an evaluation's per-episode records under ``run`` and list them in its manifest; returns the eval id."""
+    """Store an evaluation's per-episode records under ``run`` and list them in its manifest; returns the eval id.
+
+    The records file appears whole or not at all (see :func:`write_eval_records`); if listing it in the
+    manifest fails (a full or read-only disk), the file is removed again, so no unlisted file is left.
+    """
     eval_id, path = run.new_eval_path()
     write_eval_records(path, result)
-    run.record_eval(eval_id, path, {
-        "scenario": result.scenario, "formation": result.formation, "episodes": result.episodes, "seed": result.seed,
-        "random": random, "checkpoint": checkpoint, "summary": metric_means(result.metrics),
-    })
+    fault_point("eval.written", path)
+    try:
+        run.record_eval(eval_id, path, {
+            "scenario": result.scenario, "formation": result.formation, "episodes": result.episodes, "seed": result.seed,
+            "random": random, "checkpoint": checkpoint, "summary": metric_means(result.metrics),
+        })
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
     return eval_id

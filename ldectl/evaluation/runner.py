@@ -17,6 +17,8 @@ observation (a safety filter reading exact positions) may define
 from __future__ import annotations
 
 import math
+import os
+import secrets
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,8 +35,13 @@ from ldectl.sim import World
 from ldectl.sim.device import resolve_device
 from ldectl.sim.metrics import AGGREGATE_NAMES
 from ldectl.sim.types import Observation
+from ldectl.specs.checks import check_batch
+from ldectl.specs.limits import SEED_MAX
 from ldectl.specs.loading import spec_label
 from ldectl.specs.resolve import resolve_pair
+from ldectl.store.disk import writing
+from ldectl.store.durable import fsync_dir, fsync_file
+from ldectl.store.hdf5_checks import check_declared_size
 
 EVAL_FORMAT = "ldectl.eval"
 EVAL_FORMAT_VERSION = 1
@@ -142,7 +149,11 @@ def evaluate(
         raise SpecError(f"episodes {episodes}", "must be at least 1", "pass --episodes 1 or more")
     if seed < 0:
         raise SpecError(f"seed {seed}", "must not be negative", "pass --seed 0 or more")
+    if seed + episodes - 1 > SEED_MAX:
+        raise SpecError(f"seed {seed}", f"episode seeds past 2^63 - 1 for {episodes} episodes", "pass a smaller --seed")
     scenario_spec, formation_spec = resolve_pair(scenario, formation)
+    check_batch(scenario_spec, formation_spec, episodes, where=f"{episodes} episodes", field="--episodes",
+                trajectories=save_trajectories is not None)
     world = World(scenario_spec, formation_spec, episodes, device=resolve_device(device))
     attach = getattr(policy, "attach", None)
     if callable(attach):
@@ -221,7 +232,7 @@ def _attrs(policy: str, scenario: Any, formation: Any, episodes: int, seed: int,
 
 
 def write_eval_records(path: Path, result: EvalResult) -> None:
-    """Write the per-episode records to HDF5: one dataset ``(episodes,)`` per key, labels as attrs.
+    """Write the per-episode records to HDF5 atomically: one dataset ``(episodes,)`` per key, labels as attrs.
 
     Root attrs: ``format="ldectl.eval"``, ``format_version``, ``policy``,
     ``run_id`` (empty if none), ``scenario``, ``formation``, ``seed``,
@@ -230,19 +241,33 @@ def write_eval_records(path: Path, result: EvalResult) -> None:
     import h5py
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with h5py.File(path, "w") as f:
-        f.attrs["format"] = EVAL_FORMAT
-        f.attrs["format_version"] = EVAL_FORMAT_VERSION
-        f.attrs["policy"] = result.policy
-        f.attrs["run_id"] = result.run_id or ""
-        f.attrs["scenario"] = result.scenario
-        f.attrs["formation"] = result.formation
-        f.attrs["seed"] = result.seed
-        f.attrs["episodes"] = result.episodes
-        f.attrs["energy_model"] = result.energy_model
-        for key, values in result.records.items():
-            f.create_dataset(key, data=np.asarray(values))
+    # a temporary file of a unique name, renamed into place: a full disk or a crash leaves no partial file
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
+    try:
+        with writing(path, "write the evaluation records"):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with h5py.File(tmp, "w") as f:
+                _write_records(f, result)
+            fsync_file(tmp)
+            os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    fsync_dir(path.parent)
+
+
+def _write_records(f: Any, result: EvalResult) -> None:
+    f.attrs["format"] = EVAL_FORMAT
+    f.attrs["format_version"] = EVAL_FORMAT_VERSION
+    f.attrs["policy"] = result.policy
+    f.attrs["run_id"] = result.run_id or ""
+    f.attrs["scenario"] = result.scenario
+    f.attrs["formation"] = result.formation
+    f.attrs["seed"] = result.seed
+    f.attrs["episodes"] = result.episodes
+    f.attrs["energy_model"] = result.energy_model
+    for key, values in result.records.items():
+        f.create_dataset(key, data=np.asarray(values))
 
 
 def read_eval_records(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -252,6 +277,7 @@ def read_eval_records(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]
     with h5py.File(path, "r") as f:
         if f.attrs.get("format") != EVAL_FORMAT:
             raise SpecError(str(path), "not an ldectl eval file", "pass a file written by write_eval_records")
+        check_declared_size(f, Path(path).stat().st_size, str(path))
         attrs = {key: (value.item() if hasattr(value, "item") else value) for key, value in f.attrs.items()}
         records = {key: f[key][()] for key in f.keys() if isinstance(f[key], h5py.Dataset)}
     return attrs, records

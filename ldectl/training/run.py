@@ -1,4 +1,12 @@
-"""A training run from start to end in a registry: pick the learner's loop, train or resume, record the outcome."""
+"""A training run from start to end in a registry: pick the learner's loop, train or resume, record the outcome.
+
+The process that trains a run holds the run's writer lock (see
+:mod:`ldectl.store.writer_lock`) from before its first write to after its
+last, so a second ``train --resume`` of the same run is refused before it
+changes anything. A run that ends on a full or read-only disk keeps its last
+recorded checkpoint, is marked ``interrupted`` where the disk still allows
+it, and the error says which frame it can resume from.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +16,12 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from ldectl.algos.registry import algorithm_entry
+from ldectl.errors import CheckpointError, DiskError
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import spec_label, to_yaml
 from ldectl.specs.resolve import inline_specs, spec_from_text
-from ldectl.store.checkpoint import load_checkpoint
+from ldectl.store.checkpoint import Checkpoint, load_checkpoint
+from ldectl.store.recovery import rewind_to
 from ldectl.store.registry import Registry, Run
 from ldectl.training.lifecycle import TrainingLoop, TrainObserver
 from ldectl.training.offpolicy import OffPolicyTrainer
@@ -58,24 +68,39 @@ def train(
     *,
     registry: Registry,
     resume: str | None = None,
+    checkpoint: str | None = None,
     budget: BudgetSpec | None = None,
     device: str | None = None,
     observer: TrainObserver | None = None,
     should_stop: Callable[[], bool] | None = None,
 ) -> TrainResult:
     """Train ``spec`` into a new run of ``registry``, or continue run ``resume`` exactly where its last
-    checkpoint left it.
+    checkpoint left it (or, with ``checkpoint="step_N"``, where that older checkpoint left it).
 
     With ``resume``, ``spec`` must be None (the run's own spec is used) and
     ``budget``, when given, is the new total budget. ``device`` overrides the
     spec's. On ``should_stop()`` the state is checkpointed and the run marked
-    ``interrupted``; on an exception it is marked ``failed``.
+    ``interrupted``; on an exception it is marked ``failed`` (``interrupted``
+    for a full or read-only disk and for KeyboardInterrupt: the run resumes
+    from its last checkpoint).
+
+    Raises:
+        RunBusyError: another process is training the run (nothing is changed).
+        DiskError: the registry's disk refused a write; the message names the
+            checkpoint the run keeps.
     """
+    if checkpoint is not None and resume is None:
+        raise ValueError("checkpoint chooses where a resumed run continues; pass resume as well")
     if resume is not None:
         if spec is not None:
             raise ValueError("resume continues the run's own spec; pass spec=None")
         run = registry.get(resume)
-        trainer = _resumed(run, budget=budget, device=device)
+        lock = run.writer_lock().acquire()  # before anything changes: a second resumer leaves the run as it is
+        try:
+            trainer = _resumed(run, budget=budget, device=device, checkpoint=checkpoint)
+        except BaseException:
+            lock.release()
+            raise
     else:
         if spec is None:
             raise ValueError("pass the experiment spec to train")
@@ -84,19 +109,34 @@ def train(
             spec_text=to_yaml(spec), name=spec.name, algo=spec.algorithm.kind,
             scenario=spec_label(spec.scenario), formation=spec_label(spec.formation), seed=spec.seed,
         )
-        trainer = loop_for(spec)(spec, run=run, device=device, budget=budget)
-        trainer.begin()
+        lock = run.writer_lock().acquire()
+        try:
+            trainer = loop_for(spec)(spec, run=run, device=device, budget=budget)
+            trainer.begin()
+        except BaseException:
+            _mark_ended(run, "failed")
+            lock.release()
+            raise
+    with lock:
+        return _train_locked(run, trainer, observer=observer, should_stop=should_stop)
+
+
+def _train_locked(
+    run: Run, trainer: TrainingLoop, *, observer: TrainObserver | None, should_stop: Callable[[], bool] | None
+) -> TrainResult:
     run.update_manifest(
         status="running", budget=trainer.budget.model_dump(mode="json"), device=str(trainer.device),
         num_envs=trainer.spec.training.num_envs,
     )
     try:
         status = trainer.train(should_stop=should_stop, observer=observer)
+    except DiskError as exc:
+        raise _kept_checkpoint(run, exc) from exc
+    except KeyboardInterrupt:
+        _mark_ended(run, "interrupted")
+        raise
     except BaseException:
-        try:
-            run.update_manifest(status="failed", step=trainer.counters.frames)
-        except Exception:  # the original error matters more than a manifest we cannot write
-            logger.exception("cannot mark run %s failed", run.id)
+        _mark_ended(run, "failed")
         raise
     c = trainer.counters
     manifest = run.update_manifest(
@@ -112,23 +152,72 @@ def train(
     )
 
 
-def _resumed(run: Run, *, budget: BudgetSpec | None, device: str | None) -> TrainingLoop:
+def _mark_ended(run: Run, status: str) -> None:
+    """Record how the run ended, without claiming any work past its last checkpoint (``step`` stays its step)."""
+    try:
+        run.update_manifest(status=status)
+    except Exception:  # the original error matters more than a manifest we cannot write
+        logger.exception("cannot mark run %s %s", run.id, status)
+
+
+def _kept_checkpoint(run: Run, exc: DiskError) -> DiskError:
+    """The disk error that ended a training, saying which checkpoint the run keeps (the run is marked
+    ``interrupted`` if the disk still takes that write; if not, its free writer lock shows it so)."""
+    try:
+        run.update_manifest(status="interrupted")
+    except CheckpointError:
+        pass
+    try:
+        manifest = run.refresh()
+    except CheckpointError:
+        manifest = run.manifest
+    if (manifest.get("checkpoints") or {}).get("last"):
+        kept = f"run {run.id} keeps its checkpoint at frame {manifest.get('step')}; nothing after it was saved"
+    else:
+        kept = f"run {run.id} has no checkpoint yet"
+    return DiskError(f"{exc.what} ({kept})", exc.where, f"{exc.fix}; then continue with `ldectl train --resume {run.id}`")
+
+
+def _resumed(run: Run, *, budget: BudgetSpec | None, device: str | None, checkpoint: str | None = None) -> TrainingLoop:
     spec = spec_from_text(run.spec_text(), str(run.dir / "spec.yaml"))
     loop = loop_for(spec)
-    run.discard_unrecorded_checkpoints()
-    pointers = run.refresh().get("checkpoints") or {}
-    if not pointers.get("last"):  # stopped before its first checkpoint: start again from scratch
+    stored_checkpoint: Checkpoint | None
+    if checkpoint is not None and checkpoint != "last":
+        stored_checkpoint = _rewound(run, checkpoint)
+    else:
+        run.discard_unrecorded_checkpoints()
+        last = (run.refresh().get("checkpoints") or {}).get("last")
+        stored_checkpoint = load_checkpoint(run.resolve_checkpoint("last"), device="cpu") if last else None
+    if stored_checkpoint is None:  # stopped before its first checkpoint: start again from scratch
         trainer = loop(spec, run=run, device=device, budget=budget)
         trainer.discard_persistent()
         trainer.begin()
         frames = 0
     else:
-        checkpoint = load_checkpoint(run.resolve_checkpoint("last"), device="cpu")
-        stored = BudgetSpec.model_validate(checkpoint.json_blobs.get("budget") or spec.budget.model_dump())
-        trainer = loop(spec, run=run, device=device, budget=budget or stored, **loop.resume_options(checkpoint))
-        trainer.load_state(checkpoint)
+        stored = BudgetSpec.model_validate(stored_checkpoint.json_blobs.get("budget") or spec.budget.model_dump())
+        trainer = loop(spec, run=run, device=device, budget=budget or stored, **loop.resume_options(stored_checkpoint))
+        trainer.load_state(stored_checkpoint)
         frames = trainer.counters.frames
     # Records past the checkpoint come from a crash after it; readers drop them at this marker.
-    if any(int(r.get("frames", 0)) > frames for r in run.read_metrics()):
+    if any(_frames_of(r) > frames for r in run.read_metrics()):
         run.append_metrics({"kind": "resume", "frames": frames})
     return trainer
+
+
+def _frames_of(record: dict[str, Any]) -> int:
+    value = record.get("frames", 0)
+    return value if isinstance(value, int) and not isinstance(value, bool) else 0
+
+
+def _rewound(run: Run, which: str) -> Checkpoint:
+    """Load the checkpoint ``which`` names (``best`` or ``step_N``) and make it the run's ``last``."""
+    checkpoint = load_checkpoint(run.resolve_checkpoint(which), device="cpu")
+    step, owner = checkpoint.attrs.get("step"), checkpoint.attrs.get("run_id")
+    if owner != run.id or not isinstance(step, int) or isinstance(step, bool):
+        raise CheckpointError(f"checkpoint {which} was not written by run {run.id} (run {owner}, step {step})",
+                              str(checkpoint.path), "pass a checkpoint of this run")
+    counters = checkpoint.json_blobs.get("trainer") or {}
+    best_step, best_score = counters.get("best_frame"), counters.get("best_score")
+    rewind_to(run, step, best_step=best_step if isinstance(best_step, int) else None,
+              best_score=best_score if isinstance(best_score, float | int) else None)
+    return checkpoint
