@@ -188,7 +188,7 @@ def test_compare_table_and_plot(tmp_path):
     [
         (["straight", "--scenario", "s1", "--random", "4"], 2, "--random and --scenario"),
         (["straight", "--random", "4", "--episodes", "5"], 2, "--random 4"),
-        (["no-such-run", "--episodes", "2"], 4, "registry not found"),
+        (["no-such-run", "--episodes", "2"], 5, "registry not found"),  # exit 5 in every command
         (["straight", "--scenario", "nowhere", "--episodes", "2"], 3, "scenario 'nowhere'"),
         (["straight", "--metric", "speed"], 2, "unknown metric speed"),
         (["straight", "--checkpoint", "first"], 2, "checkpoint 'first'"),

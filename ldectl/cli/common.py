@@ -7,9 +7,11 @@ render with :func:`emit_json` or a rich table on stderr/stdout.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import traceback
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -19,11 +21,39 @@ import typer
 from rich.console import Console
 
 from ldectl.cli.exit_codes import ExitCode, exit_code_for
-from ldectl.errors import LdectlError
+from ldectl.errors import LdectlError, one_line
+from ldectl.store.disk import DISK_ERRNOS, disk_error
 
 SCHEMA_VERSION = 1
 
-JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout and nothing else.")]
+
+def quiet_stderr(ctx: typer.Context) -> None:
+    """Silence Python warnings and log messages until the command ends, so that under ``--json`` stderr
+    carries nothing but a possible ``Error:`` line (restored when the command's context closes)."""
+    catcher = warnings.catch_warnings()
+    catcher.__enter__()
+    warnings.simplefilter("ignore")
+    disabled = logging.root.manager.disable
+    logging.disable(logging.CRITICAL)
+
+    def restore() -> None:
+        logging.disable(disabled)
+        catcher.__exit__(None, None, None)
+
+    ctx.call_on_close(restore)
+
+
+def _json_mode(ctx: typer.Context, value: bool) -> bool:
+    if value:
+        quiet_stderr(ctx)
+    return value
+
+
+JsonOption = Annotated[
+    bool,
+    typer.Option("--json", help="Print one JSON object on stdout and nothing else (no warnings on stderr).",
+                 callback=_json_mode),
+]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")]
 
 
@@ -63,8 +93,8 @@ def _json_default(o: Any) -> Any:
 
 
 def fail(message: str, code: ExitCode) -> typer.Exit:
-    """Print an ``Error:`` line on stderr and return the Exit to raise."""
-    sys.stderr.write(f"Error: {message}\n")
+    """Print one ``Error:`` line on stderr (newlines flattened, length capped) and return the Exit to raise."""
+    sys.stderr.write(f"Error: {one_line(message, 4000)}\n")
     return typer.Exit(int(code))
 
 
@@ -86,6 +116,12 @@ def errors_to_exit(ctx: typer.Context) -> Iterator[None]:
         raise fail(exc.line(), exit_code_for(exc)) from None
     except KeyboardInterrupt:
         raise fail("interrupted", ExitCode.INTERRUPTED) from None
+    except OSError as exc:
+        if debug:
+            traceback.print_exc()
+        if exc.errno in DISK_ERRNOS:  # a write the library did not name: still the disk's refusal, not a bug
+            raise fail(disk_error(exc, exc.filename, "write").line(), ExitCode.CHECKPOINT) from None
+        raise fail(f"unexpected {type(exc).__name__}: {exc}: rerun with --debug for the traceback", ExitCode.UNEXPECTED) from None
     except Exception as exc:  # the boundary: anything else is a bug, reported once
         if debug:
             traceback.print_exc()

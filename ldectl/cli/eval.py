@@ -43,7 +43,8 @@ def eval_command(
                                   show_default=False)
     ] = None,
     checkpoint: Annotated[
-        str, typer.Option("--checkpoint", help="Which checkpoint of a run to fly: best or last.")
+        str, typer.Option("--checkpoint", help="Which checkpoint of a run to fly: best, last, or step_N (an older "
+                                               "file listed by `ldectl runs show`, e.g. when last is damaged).")
     ] = "best",
     json_output: JsonOption = False,
     quiet: QuietOption = False,

@@ -1,4 +1,10 @@
-"""`ldectl runs list|show|rm|reindex`: look at and tidy the run registry."""
+"""`ldectl runs list|show|rm|reindex`: look at and tidy the run registry.
+
+A registry folder that does not exist is "not found" (exit 5) for every
+command, as for ``eval RUN`` and ``train --resume``. ``runs list`` lists the
+run folders it cannot read (no manifest, a damaged one) under ``damaged``,
+so one bad folder never hides the others; ``runs rm`` removes them by id.
+"""
 
 from __future__ import annotations
 
@@ -23,31 +29,36 @@ LIST_FIELDS = ("run_id", "name", "algo", "scenario", "formation", "seed", "statu
 runs_app = typer.Typer(help="List, show, remove and reindex training runs.", no_args_is_help=True)
 
 
-def _registry(root: Path | None, *, must_exist: bool = True):  # type: ignore[no-untyped-def]
+def _registry(root: Path | None):  # type: ignore[no-untyped-def]
     from ldectl.store.registry import Registry
 
-    registry = Registry(root)
-    if must_exist or registry.root.exists():
-        registry.open(create=False)
-    return registry
+    return Registry(root).open(create=False)
 
 
 @runs_app.command("list")
 def list_runs(ctx: typer.Context, registry: RegistryOption = None, json_output: JsonOption = False) -> None:
-    """List every run, oldest first."""
+    """List every run, oldest first, and the run folders that cannot be read."""
+    from ldectl.store.recovery import damaged_runs
+
     with errors_to_exit(ctx):
-        reg = _registry(registry, must_exist=False)
-        manifests = reg.list_runs() if reg.root.exists() else []
+        reg = _registry(registry)
+        manifests = reg.list_runs()
+        damaged = damaged_runs(reg, manifests)
     rows = [{key: m.get(key) for key in LIST_FIELDS} for m in manifests]
     if json_output:
-        emit_json({"registry": str(reg.root), "runs": rows})
+        emit_json({"registry": str(reg.root), "runs": rows, "damaged": damaged})
         return
     table = Table(title=f"runs in {reg.root}")
     for key in LIST_FIELDS[:-1]:
         table.add_column(key, no_wrap=key == "run_id")
     for row in rows:
         table.add_row(*(_cell(row[key]) for key in LIST_FIELDS[:-1]))
+    for entry in damaged:
+        table.add_row(entry["run_id"], *["-"] * (LIST_FIELDS.index("status") - 1), "damaged",
+                      *["-"] * (len(LIST_FIELDS) - 2 - LIST_FIELDS.index("status")))
     state(ctx).out.print(table)
+    for entry in damaged:
+        state(ctx).err.print(f"damaged run {entry['run_id']}: {entry['error']}", highlight=False, markup=False)
 
 
 @runs_app.command("show")
@@ -56,17 +67,20 @@ def show_run(ctx: typer.Context, run: RunArgument, registry: RegistryOption = No
     with errors_to_exit(ctx):
         found = _registry(registry).get(run)
         manifest = found.refresh()
-        files = sorted(p.name for p in (found.dir / "checkpoints").glob("step_*.h5"))
+        status = found.status()
+        files = [f"step_{step}.h5" for step in found.checkpoint_steps()]
         records = found.read_metrics()
     last_eval = next((r for r in reversed(records) if r.get("kind") == "eval"), None)
     if json_output:
-        emit_json({"run_id": found.id, "path": str(found.dir), "manifest": manifest, "checkpoint_files": files,
-                   "metrics_records": len(records), "last_eval": last_eval})
+        emit_json({"run_id": found.id, "path": str(found.dir), "status": status, "manifest": manifest,
+                   "checkpoint_files": files, "metrics_records": len(records), "last_eval": last_eval})
         return
     out = state(ctx).out
     table = Table("field", "value", title=f"run {found.id}")
     for key, value in manifest.items():
-        if key not in ("evals",):
+        if key == "status" and value != status:
+            table.add_row(key, f"{status} (the manifest says {value}; its writer is gone)")
+        elif key not in ("evals",):
             table.add_row(key, _cell(value))
     table.add_row("evals", str(len(manifest.get("evals") or [])))
     table.add_row("checkpoint files", ", ".join(files) or "-")
@@ -85,7 +99,7 @@ def remove_run(
     """Delete a run's folder (asks first on a terminal unless --yes)."""
     with errors_to_exit(ctx):
         reg = _registry(registry)
-        target = reg.get(run).id
+        target = reg.resolve_id(run)
         if not (yes or json_output) and sys.stdin.isatty() and not typer.confirm(f"Delete run {target}?"):
             raise typer.Exit(0)
         removed = reg.remove(target)

@@ -2,11 +2,15 @@
 
 SIGINT and SIGTERM ask the trainer to stop after the current iteration; it
 writes a checkpoint, the run is marked ``interrupted`` and the command exits
-130. A second signal stops at once (still exit 130, without a checkpoint).
+130. A second signal stops the process at once, even in the middle of
+writing that checkpoint: one ``Error:`` line, exit 130, no traceback. The
+run keeps its previous checkpoint (a half-written one is only a temporary
+file, removed on resume) and lists as ``interrupted`` because its writer is gone.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -19,16 +23,30 @@ from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit
 from ldectl.cli.exit_codes import ExitCode
 from ldectl.cli.runs import RegistryOption
 
+SECOND_SIGNAL_MESSAGE = (
+    "Error: interrupted again: stopped at once, without finishing the checkpoint: "
+    "continue from the run's last checkpoint with `ldectl train --resume RUN_ID` (`ldectl runs list` shows it)\n"
+)
+
 
 @contextmanager
 def stop_on_signals() -> Iterator[list[int]]:
-    """Turn the first SIGINT/SIGTERM into a stop request (the yielded list records it)."""
+    """Turn the first SIGINT/SIGTERM into a stop request (the yielded list records it); a second one ends the
+    process at once with exit 130.
+
+    The second signal does not raise KeyboardInterrupt: raised inside HDF5's
+    writing or a finaliser, an exception can be swallowed (with a traceback
+    printed) and the write would go on. ``os._exit`` stops for sure; the
+    kernel releases the run's writer lock, and every file on disk is either
+    whole or a temporary file.
+    """
     received: list[int] = []
     previous: dict[int, Any] = {}
 
     def handler(signum: int, frame: Any) -> None:
         if received:  # second signal: stop now
-            raise KeyboardInterrupt
+            os.write(2, SECOND_SIGNAL_MESSAGE.encode())
+            os._exit(int(ExitCode.INTERRUPTED))
         received.append(signum)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -86,6 +104,12 @@ def train_command(
     name: Annotated[str | None, typer.Option("--name", help="Label for the run ([A-Za-z0-9._-], not a path).")] = None,
     preset: Annotated[str | None, typer.Option("--preset", help="Named hyperparameter set: paper (table 2).")] = None,
     resume: Annotated[str | None, typer.Option("--resume", help="Continue this run exactly where it stopped.")] = None,
+    checkpoint: Annotated[
+        str | None,
+        typer.Option("--checkpoint", help="With --resume: continue from this checkpoint instead of last (best or step_N, "
+                                          "e.g. when last is damaged); later checkpoints of the run are deleted.",
+                     show_default=False),
+    ] = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -101,6 +125,8 @@ def train_command(
         if steps is not None and episodes is not None:
             raise UsageError("--steps and --episodes both given", "train", "give one budget")
         budget = BudgetSpec(steps=steps) if steps else BudgetSpec(episodes=episodes) if episodes else None
+        if checkpoint is not None and resume is None:
+            raise UsageError("--checkpoint without --resume", "train", "pass --resume RUN_ID to continue a run from a checkpoint")
         if resume is not None:
             fixed = {"--config": config, "--scenario": scenario, "--formation": formation, "--algo": algo,
                      "--seed": seed, "--name": name, "--preset": preset}
@@ -116,8 +142,8 @@ def train_command(
             budget = None  # already in the spec
         observer = RichProgress(app_state.err) if app_state.progress_enabled(json_output, quiet) else None
         with stop_on_signals() as received:
-            result = train(spec, registry=Registry(registry), resume=resume, budget=budget, device=device,
-                           observer=observer, should_stop=lambda: bool(received))
+            result = train(spec, registry=Registry(registry), resume=resume, checkpoint=checkpoint, budget=budget,
+                           device=device, observer=observer, should_stop=lambda: bool(received))
     if json_output:
         emit_json(result.to_json())
     elif not quiet:
