@@ -209,6 +209,46 @@ def test_resume_after_an_interrupt_matches_an_uninterrupted_run(tmp_path):
     assert longer.frames == 1920
 
 
+def test_a_run_stopped_right_after_a_new_best_resumes_with_the_same_evals_and_checkpoints(tmp_path, monkeypatch):
+    """The stop comes at frame 480, whose held-out evaluation is the first (so a new best) and writes the checkpoint
+    the run resumes from. That checkpoint must already hold the next evaluation and checkpoint frames: a resumed run
+    evaluates and checkpoints at exactly the frames of an uninterrupted one (not once more, right after the resume)."""
+    import ldectl.training.lifecycle as lifecycle
+
+    written: list[int] = []
+    save = lifecycle.save_checkpoint
+
+    def recording_save(path, **kwargs):
+        written.append(kwargs["attrs"]["step"])
+        return save(path, **kwargs)
+
+    monkeypatch.setattr(lifecycle, "save_checkpoint", recording_save)
+    spec = tiny_spec(steps=1440, eval_every=480, checkpoint_every=480)
+    registry = Registry(tmp_path / "reg")
+    whole = train(spec, registry=registry)
+    whole_checkpoints, written[:] = list(written), []
+
+    iterations = {"n": 0}
+
+    def stop_at_the_first_eval():
+        iterations["n"] += 1
+        return iterations["n"] == 30  # 30 batched steps of 16 environments: frame 480
+
+    cut = train(spec, registry=registry, should_stop=stop_at_the_first_eval)
+    assert (cut.status, cut.frames, written) == ("interrupted", 480, [480])
+    resumed = train(None, registry=registry, resume=cut.run_id)
+    assert resumed.status == "finished"
+
+    def evals(run_id):
+        return [r["frames"] for r in registry.get(run_id).read_metrics() if r["kind"] == "eval"]
+
+    assert whole_checkpoints == [480, 960, 1440]
+    assert written == whole_checkpoints
+    assert evals(cut.run_id) == evals(whole.run_id) == [480, 960, 1440]
+    assert _without_clock(registry.get(cut.run_id).read_metrics()) == _without_clock(registry.get(whole.run_id).read_metrics())
+    assert resumed.best_score == whole.best_score and resumed.best_step == whole.best_step
+
+
 def test_many_processes_can_train_into_one_registry(tmp_path):
     config = tmp_path / "tiny.yaml"
     spec = tiny_spec(steps=160, warmup_steps=64).model_dump(mode="json")

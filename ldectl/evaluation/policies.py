@@ -20,7 +20,7 @@ from torch import nn
 from ldectl.algos.controllers import CONTROLLERS
 from ldectl.algos.registry import build_algorithm_policy
 from ldectl.errors import CheckpointError, RunNotFoundError, SpecError, UsageError
-from ldectl.evaluation.records import record_run_eval
+from ldectl.evaluation.records import check_recordable, record_run_eval
 from ldectl.evaluation.runner import EvalResult, Policy, ProgressCallback, evaluate
 from ldectl.sim import World
 from ldectl.sim.device import resolve_device
@@ -61,8 +61,8 @@ def resolve_policy(
     checkpoint: str = "best",
 ) -> ResolvedPolicy:
     """The policy ``name`` refers to: a controller built for ``scenario`` (its scales and
-    limits), else the run (id or label) of ``registry`` whose ``checkpoint`` (``best``
-    or ``last``) holds a trained policy, rebuilt from the spec stored in the checkpoint.
+    limits), else the run (id or label) of ``registry`` whose ``checkpoint`` (``best``,
+    ``last`` or ``step_N``) holds a trained policy, rebuilt from the spec stored in the checkpoint.
 
     Raises:
         RunNotFoundError: nothing of that name exists.
@@ -111,6 +111,8 @@ def evaluate_named(
     trained = None
     if name not in CONTROLLERS:
         trained = resolve_policy(name, None, device=device, registry=registry, checkpoint=checkpoint)
+        if record and trained.run is not None:
+            check_recordable(trained.run)
     if random is not None:
         if random < 1:
             raise UsageError(f"--random {random}", "eval", "ask for at least one random scenario")
@@ -170,7 +172,7 @@ def resolve_run_policy(
     device: str | torch.device = "cpu",
     controllers: list[str] | None = None,
 ) -> tuple[RunPolicy, ExperimentSpec, Run]:
-    """The policy of run ``name`` (id or label) at its ``best`` or ``last`` checkpoint.
+    """The policy of run ``name`` (id or label) at its ``best``, ``last`` or ``step_N`` checkpoint.
 
     Raises:
         RunNotFoundError: no such run (or no registry at all).

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 from typing import Any
 
 from ldectl.evaluation.runner import EvalResult, write_eval_records
+from ldectl.store.disk import writing
 from ldectl.store.faults import fault_point
 from ldectl.store.registry import Run
 
@@ -27,8 +30,8 @@ def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: s
     """
     eval_id, path = run.new_eval_path()
     write_eval_records(path, result)
-    fault_point("eval.written", path)
     try:
+        fault_point("eval.written", path)
         run.record_eval(eval_id, path, {
             "scenario": result.scenario, "formation": result.formation, "episodes": result.episodes, "seed": result.seed,
             "random": random, "checkpoint": checkpoint, "summary": metric_means(result.metrics),
@@ -37,3 +40,14 @@ def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: s
         path.unlink(missing_ok=True)
         raise
     return eval_id
+
+
+def check_recordable(run: Run) -> None:
+    """Fail now, not after the episodes are flown, if the run's ``evals/`` folder cannot take a file
+    (a read-only registry, no permission): creates and removes an empty temporary file there."""
+    folder = run.dir / "evals"
+    with writing(folder, f"record an evaluation of run {run.id}"):
+        folder.mkdir(exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".probe-", suffix=".tmp", dir=folder)
+        os.close(fd)
+        os.unlink(probe)

@@ -152,7 +152,7 @@ def evaluate(
     if seed + episodes - 1 > SEED_MAX:
         raise SpecError(f"seed {seed}", f"episode seeds past 2^63 - 1 for {episodes} episodes", "pass a smaller --seed")
     scenario_spec, formation_spec = resolve_pair(scenario, formation)
-    check_batch(scenario_spec, formation_spec, episodes, where=f"{episodes} episodes", field="--episodes",
+    check_batch(scenario_spec, formation_spec, episodes, where="eval", field="--episodes",
                 trajectories=save_trajectories is not None)
     world = World(scenario_spec, formation_spec, episodes, device=resolve_device(device))
     attach = getattr(policy, "attach", None)

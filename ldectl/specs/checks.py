@@ -70,19 +70,19 @@ def check_batch(
         raise SpecError(
             where, field,
             f"{b} environments of {n} drones and {m} obstacle slots exceed the batch limits ({MAX_BATCH} environments, "
-            f"{MAX_WORLD_CELLS} of B·N·(N + M + 1); this is {cells}); use fewer environments",
+            f"{MAX_WORLD_CELLS} of B·N·(N + M + 1); this is {cells}); lower {field}",
         )
     if tape and (size := b * steps * n * scenario.drone.action_dims * 4) > MAX_TAPE_BYTES:
         raise SpecError(
             where, field,
             f"{b} environments × {steps} steps × {n} drones need a {size / 2**30:.1f} GiB action tape, more than "
-            f"{MAX_TAPE_BYTES / 2**30:.0f} GiB; use fewer environments or shorter episodes (t_max / dt)",
+            f"{MAX_TAPE_BYTES / 2**30:.0f} GiB; lower {field} or shorten the episodes (t_max / dt)",
         )
     if trajectories and (size := (steps + 1) * b * (n * 26 + m * 12 + 4)) > MAX_TRAJECTORY_BYTES:
         raise SpecError(
             where, field,
             f"recording {b} episodes × {steps + 1} states of {n} drones needs {size / 2**30:.1f} GiB, more than "
-            f"{MAX_TRAJECTORY_BYTES / 2**30:.0f} GiB; record fewer episodes or shorter ones",
+            f"{MAX_TRAJECTORY_BYTES / 2**30:.0f} GiB; lower {field} or shorten the episodes",
         )
 
 

@@ -38,7 +38,7 @@ from typing import Any, Literal
 
 import ldectl
 from ldectl.bounded_read import UnreadableFile, read_bounded, read_bounded_stat
-from ldectl.errors import CheckpointError, RunNotFoundError, UsageError, clip_repr
+from ldectl.errors import CheckpointError, DiskError, RunNotFoundError, UsageError, clip_repr
 from ldectl.names import LABEL_RE, LABEL_RULE, RUN_ID_RE, RUN_KEY_RE, label_problem
 from ldectl.store.disk import writing
 from ldectl.store.durable import fsync_dir
@@ -284,6 +284,9 @@ class Registry:
         try:
             self.index.rebuild(rows)
         except sqlite3.Error as exc:
+            if not os.access(self.root, os.W_OK):  # a read-only filesystem or a folder this user cannot write
+                raise DiskError(f"cannot rebuild the run index: the registry is read-only ({exc})", str(self.root),
+                                "remount it read-write, or run the command as a user who can write it") from exc
             raise CheckpointError(
                 f"cannot rebuild the run index: {exc}",
                 str(self.index.path),

@@ -383,18 +383,23 @@ class TrainingLoop:
             path = self.run.checkpoint_path(c.frames)
         else:
             persistent = self.write_persistent()
-            tensors, blobs = self.state_tensors()
-            blobs |= persistent
-            path = self.run.checkpoint_path(c.frames)
-            save_checkpoint(
-                path,
-                tensors=tensors,
-                attrs={"kind": TRAINING_CHECKPOINT, "run_id": self.run.id, "step": c.frames, "algo": self.spec.algorithm.kind,
-                       "spec_hash": self.run.manifest.get("spec_hash", "")},
-                spec_text=self.spec_text,
-                json_blobs=blobs,
-            )
-            c.last_checkpoint_frame = c.frames
+            # the stored counters say that this state is on disk, so a run resumed from it never writes it twice
+            previous, c.last_checkpoint_frame = c.last_checkpoint_frame, c.frames
+            try:
+                tensors, blobs = self.state_tensors()
+                blobs |= persistent
+                path = self.run.checkpoint_path(c.frames)
+                save_checkpoint(
+                    path,
+                    tensors=tensors,
+                    attrs={"kind": TRAINING_CHECKPOINT, "run_id": self.run.id, "step": c.frames,
+                           "algo": self.spec.algorithm.kind, "spec_hash": self.run.manifest.get("spec_hash", "")},
+                    spec_text=self.spec_text,
+                    json_blobs=blobs,
+                )
+            except BaseException:
+                c.last_checkpoint_frame = previous
+                raise
         self.run.record_checkpoint(c.frames, path, best=best, score=c.best_score if best else None,
                                    keep_last=self.spec.training.keep_checkpoints)
         self.prune_persistent()
@@ -423,6 +428,7 @@ class TrainingLoop:
         try:
             tensors = checkpoint.tensors
             self.counters = Counters(**checkpoint.json_blobs["trainer"])
+            self.counters.last_checkpoint_frame = self.counters.frames  # this state is the checkpoint on disk
             learner = join_state(tensors, checkpoint.json_blobs["learner"])
             self.algo.load_state_dict(_to_device(learner, self.device))
             restore_rng_state(tensors, self.generators)
