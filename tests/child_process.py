@@ -100,8 +100,12 @@ def start_cli(
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         logging.root.handlers.clear()
         logging.disable(logging.NOTSET)
-        warnings.resetwarnings()
-        warnings.showwarning = warnings._showwarning_orig  # type: ignore[attr-defined]
+        warnings.resetwarnings()  # pytest records warnings; a fresh interpreter prints them to stderr
+
+        def show(message, category, filename, lineno, file=None, line=None):  # type: ignore[no-untyped-def]
+            sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+        warnings.showwarning = show
         os.environ.update(env or {})
         os.environ["OMP_NUM_THREADS"] = "1"
         limit = _vm_bytes() + address_space_mb * 2**20

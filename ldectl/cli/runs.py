@@ -57,8 +57,8 @@ def list_runs(ctx: typer.Context, registry: RegistryOption = None, json_output: 
         table.add_row(entry["run_id"], *["-"] * (LIST_FIELDS.index("status") - 1), "damaged",
                       *["-"] * (len(LIST_FIELDS) - 2 - LIST_FIELDS.index("status")))
     state(ctx).out.print(table)
-    for entry in damaged:
-        state(ctx).err.print(f"damaged run {entry['run_id']}: {entry['error']}", highlight=False, markup=False)
+    for entry in damaged:  # plain lines: one per folder, however narrow the terminal
+        sys.stderr.write(f"damaged run {entry['run_id']}: {entry['error']}\n")
 
 
 @runs_app.command("show")

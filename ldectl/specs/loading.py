@@ -374,7 +374,8 @@ def resolve_path(ref: str, which: str, base_dir: Path | None = None) -> Path:
     candidate = Path(ref)
     if base_dir is not None and not candidate.is_absolute() and (base_dir / candidate).is_file():
         return base_dir / candidate
-    if candidate.suffix in (".yaml", ".yml") or candidate.is_file():
+    if candidate.suffix in (".yaml", ".yml") or candidate.is_file() or (candidate.exists() and not candidate.is_dir()):
+        # a FIFO or a device too: read_yaml refuses it and says why
         if not candidate.exists():
             raise SpecError(ref, "file not found", "check the path")
         return candidate

@@ -53,6 +53,7 @@ _VERSION = re.compile(r"^(\d+)\.(\d+)\Z")
 _TENSOR_KINDS = frozenset("biufc")  # bool, signed, unsigned, float, complex
 _HASH_DOMAIN = b"ldectl.checkpoint.content/1"
 
+_WRITING = {TRAINING_CHECKPOINT: "a checkpoint", "replay-segment": "a replay segment"}
 _FIX_DAMAGED = (
     "restore the file from a backup, or use an older checkpoint with --checkpoint step_N (listed by `ldectl runs show RUN_ID`)"
 )
@@ -116,7 +117,7 @@ def save_checkpoint(
     tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     training = attrs.get("kind") == TRAINING_CHECKPOINT  # the fault points name a run's checkpoints
     try:
-        with writing(path, "write a checkpoint"):
+        with writing(path, f"write {_WRITING.get(str(attrs.get('kind')), 'a checkpoint file')}"):
             path.parent.mkdir(parents=True, exist_ok=True)
             _write_file(tmp, root_attrs, arrays, spec_text, blob_texts)
             fsync_file(tmp)

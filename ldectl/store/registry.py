@@ -337,11 +337,11 @@ class Registry:
         for run_id in sorted(stamps):
             try:
                 manifest, stamp = _read_manifest(self.runs_dir / run_id / "manifest.json")
-            except (CheckpointError, OSError) as exc:
-                logger.warning("skipping run %s: %s", run_id, exc)
+            except (CheckpointError, OSError) as exc:  # reported by `runs list` (store.recovery.damaged_runs)
+                logger.info("skipping run %s: %s", run_id, exc)
                 continue
             if manifest.get("run_id") != run_id:
-                logger.warning("skipping run %s: its manifest names run %s", run_id, clip_repr(manifest.get("run_id")))
+                logger.info("skipping run %s: its manifest names run %s", run_id, clip_repr(manifest.get("run_id")))
                 continue
             rows.append((manifest, stamp))
         return rows
