@@ -247,7 +247,10 @@ class TrainingSpec(SpecModel):
 class ExperimentSpec(VersionedSpec):
     """A training experiment: scenario, formation, algorithm, budget, seed."""
 
-    name: str | None = Field(default=None, description="Label for the run (`--name` overrides).")
+    name: str | None = Field(
+        default=None,
+        description="Label for the run (`--name` overrides): 1-128 characters from A-Z a-z 0-9 . _ -, not a run id.",
+    )
     scenario: str | ScenarioSpec = Field(default="s7", description="Shipped scenario name, a path to a YAML file, or an inline scenario.")
     formation: str | FormationSpec = Field(default="diamond-9", description="Shipped formation name, a path, or an inline formation.")
     algorithm: AlgorithmSpec = Field(default_factory=LdeMaddpgSpec, description="Algorithm and its hyperparameters.")
