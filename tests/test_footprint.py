@@ -131,13 +131,16 @@ def littered(tmp_path):
         (interrupted.id, "checkpoints/step_400.h5", "stray"),
         (interrupted.id, "replay/seg_300.h5", "stray"), (interrupted.id, "replay/seg_400.h5.tmp", "stray"),
     }
-    return registry, {"finished": finished, "kept": kept, "interrupted": interrupted, "running": running,
-                      "locked": locked}, expected
+    writer = _hold_lock(running.dir / ".writer.lock", "flock")  # the running run's trainer is alive
+    yield registry, {"finished": finished, "kept": kept, "interrupted": interrupted, "running": running,
+                     "locked": locked}, expected
+    writer.kill()
+    writer.wait()
 
 
-def _hold_lock(path: Path) -> subprocess.Popen:
-    """Another process holding a POSIX lock on ``path`` until killed."""
-    code = ("import fcntl, sys, time; f = open(sys.argv[1], 'a'); fcntl.lockf(f, fcntl.LOCK_EX); "
+def _hold_lock(path: Path, how: str = "lockf") -> subprocess.Popen:
+    """Another process holding a POSIX record lock (``lockf``) or a whole-file lock (``flock``) on ``path`` until killed."""
+    code = (f"import fcntl, sys, time; f = open(sys.argv[1], 'a'); fcntl.{how}(f, fcntl.LOCK_EX); "
             "print('held', flush=True); time.sleep(600)")
     proc = subprocess.Popen([sys.executable, "-c", code, str(path)], stdout=subprocess.PIPE)
     assert proc.stdout is not None and proc.stdout.readline().strip() == b"held"
@@ -186,10 +189,15 @@ def test_gc_dry_run_lists_and_gc_removes_exactly_what_it_listed(littered):
 def test_gc_leaves_a_run_that_started_training_after_the_dry_run(littered):
     registry, runs, _ = littered
     plan = plan_gc(registry)
-    registry.get(runs["interrupted"].id).update_manifest(status="running")  # resumed meanwhile
+    resumer = _hold_lock(runs["interrupted"].dir / ".writer.lock", "flock")  # resumed meanwhile
+    registry.get(runs["interrupted"].id).update_manifest(status="running")
     from ldectl.store.footprint import apply_gc
 
-    done = apply_gc(registry, plan)
+    try:
+        done = apply_gc(registry, plan)
+    finally:
+        resumer.kill()
+        resumer.wait()
     assert {r.run_id for r in done.removals} == {runs["finished"].id, runs["locked"].id}  # nobody holds its lock here
     assert (runs["interrupted"].dir / "replay" / "seg_300.h5").is_file()
     assert [s["run_id"] for s in done.skipped] == [runs["interrupted"].id]

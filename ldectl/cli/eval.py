@@ -9,7 +9,6 @@ import typer
 from rich.table import Table
 
 from ldectl.cli.common import (
-    CheckpointOption,
     DeviceOption,
     EpisodeSeedOption,
     EpisodesOption,
@@ -19,6 +18,7 @@ from ldectl.cli.common import (
     RandomOption,
     RegistryOption,
     ScenarioOption,
+    StepCheckpointOption,
     emit_json,
     errors_to_exit,
     state,
@@ -40,7 +40,7 @@ def eval_command(
     ] = None,
     device: DeviceOption = DEFAULT_DEVICE,
     registry: RegistryOption = None,
-    checkpoint: CheckpointOption = "best",
+    checkpoint: StepCheckpointOption = "best",
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:

@@ -43,6 +43,7 @@ from typing import Any
 import yaml
 
 from ldectl.store.registry import Registry, Run
+from ldectl.store.writer_lock import writer_alive
 
 logger = logging.getLogger(__name__)
 
@@ -314,9 +315,13 @@ def _last_step(manifest: dict[str, Any]) -> int:
 
 
 def _busy(run_dir: Path, manifest: dict[str, Any]) -> str | None:
-    """Why a run must not be touched now (being trained), or None."""
-    if manifest.get("status") == "running":
-        return "running (its manifest says so; if its trainer died, resume it or `runs rm` it)"
+    """Why a run must not be touched now (being trained), or None.
+
+    A run whose manifest says ``running`` is busy unless its writer lock is
+    free (its trainer died: the run is interrupted, and may be collected).
+    """
+    if manifest.get("status") == "running" and writer_alive(run_dir) is not False:
+        return "running (a live process holds its writer lock)"
     held = _held_locks(run_dir.glob("*.lock"))
     if held:
         return f"another process holds {', '.join(p.name for p in held)}"
@@ -326,8 +331,10 @@ def _busy(run_dir: Path, manifest: dict[str, Any]) -> str | None:
 def _held_locks(paths: Iterable[Path]) -> list[Path]:
     """The lock files another process holds (POSIX record locks, as the registry takes them).
 
-    A lock this very process holds does not count (POSIX locks belong to
-    processes); call this from a process that trains nothing.
+    Both kinds are probed: POSIX record locks (the manifest's) and whole-file
+    ``flock`` locks (the writer's and a sweep worker's). A record lock this very
+    process holds does not count (they belong to processes); call this from a
+    process that trains nothing.
     """
     try:
         import fcntl
@@ -337,12 +344,13 @@ def _held_locks(paths: Iterable[Path]) -> list[Path]:
     for path in sorted(paths):
         try:
             with open(path, "a") as f:
-                try:
-                    fcntl.lockf(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except (BlockingIOError, PermissionError):
-                    held.append(path)
-                else:
-                    fcntl.lockf(f, fcntl.LOCK_UN)
+                for take, drop in ((fcntl.lockf, fcntl.lockf), (fcntl.flock, fcntl.flock)):  # record and whole-file locks
+                    try:
+                        take(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    except (BlockingIOError, PermissionError):
+                        held.append(path)
+                        break
+                    drop(f, fcntl.LOCK_UN)
         except OSError as exc:  # e.g. ENOLCK on a network filesystem without lockd: cannot tell
             logger.debug("cannot probe lock %s: %s", path, exc)
     return held

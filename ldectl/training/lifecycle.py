@@ -283,16 +283,22 @@ class TrainingLoop:
     def log_eval_checkpoint_when_due(self, log_extra: dict[str, Any] | None = None) -> None:
         """Write the ``update`` record, run the held-out evaluation and the checkpoint whose frame counts came due."""
         c, t = self.counters, self.spec.training
-        if c.frames >= c.next_log:
-            self._log_updates(log_extra or {})
+        log_due, eval_due, checkpoint_due = c.frames >= c.next_log, c.frames >= c.next_eval, c.frames >= c.next_checkpoint
+        # Every counter moves on before anything is written: the checkpoint a new best score writes
+        # during this evaluation then holds the counters of the state after this step, so a run resumed
+        # from it evaluates and checkpoints at exactly the frames an uninterrupted run does.
+        if log_due:
             c.next_log += t.log_every * max(1, (c.frames - c.next_log) // t.log_every + 1)
-        if c.frames >= c.next_eval:
-            self.evaluate_now()
+        if eval_due:
             c.next_eval += t.eval_every * max(1, (c.frames - c.next_eval) // t.eval_every + 1)
-        if c.frames >= c.next_checkpoint:
-            if c.last_checkpoint_frame != c.frames:
-                self.checkpoint_now()
+        if checkpoint_due:
             c.next_checkpoint += t.checkpoint_every * max(1, (c.frames - c.next_checkpoint) // t.checkpoint_every + 1)
+        if log_due:
+            self._log_updates(log_extra or {})
+        if eval_due:
+            self.evaluate_now()
+        if checkpoint_due and c.last_checkpoint_frame != c.frames:
+            self.checkpoint_now()
 
     def exploration_record(self) -> dict[str, Any]:
         """Fields of a ``train`` record that describe the loop's exploration (e.g. ``noise_std``)."""
@@ -380,18 +386,23 @@ class TrainingLoop:
             path = self.run.checkpoint_path(c.frames)
         else:
             persistent = self.write_persistent()
-            tensors, blobs = self.state_tensors()
-            blobs |= persistent
-            path = self.run.checkpoint_path(c.frames)
-            save_checkpoint(
-                path,
-                tensors=tensors,
-                attrs={"kind": TRAINING_CHECKPOINT, "run_id": self.run.id, "step": c.frames, "algo": self.spec.algorithm.kind,
-                       "spec_hash": self.run.manifest.get("spec_hash", "")},
-                spec_text=self.spec_text,
-                json_blobs=blobs,
-            )
-            c.last_checkpoint_frame = c.frames
+            # the stored counters say that this state is on disk, so a run resumed from it never writes it twice
+            previous, c.last_checkpoint_frame = c.last_checkpoint_frame, c.frames
+            try:
+                tensors, blobs = self.state_tensors()
+                blobs |= persistent
+                path = self.run.checkpoint_path(c.frames)
+                save_checkpoint(
+                    path,
+                    tensors=tensors,
+                    attrs={"kind": TRAINING_CHECKPOINT, "run_id": self.run.id, "step": c.frames,
+                           "algo": self.spec.algorithm.kind, "spec_hash": self.run.manifest.get("spec_hash", "")},
+                    spec_text=self.spec_text,
+                    json_blobs=blobs,
+                )
+            except BaseException:
+                c.last_checkpoint_frame = previous
+                raise
         self.run.record_checkpoint(c.frames, path, best=best, score=c.best_score if best else None,
                                    keep_last=self.spec.training.keep_checkpoints)
         self.prune_persistent()
@@ -430,6 +441,7 @@ class TrainingLoop:
         try:
             tensors = checkpoint.tensors
             self.counters = Counters(**checkpoint.json_blobs["trainer"])
+            self.counters.last_checkpoint_frame = self.counters.frames  # this state is the checkpoint on disk
             learner = join_state(tensors, checkpoint.json_blobs["learner"])
             self.algo.load_state_dict(_to_device(learner, self.device))
             restore_rng_state(tensors, self.generators)

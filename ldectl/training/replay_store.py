@@ -17,6 +17,8 @@ import torch
 
 from ldectl.errors import CheckpointError
 from ldectl.store.checkpoint import load_checkpoint, save_checkpoint
+from ldectl.store.disk import writing
+from ldectl.store.faults import fault_point
 from ldectl.training.replay import ReplayBuffer
 
 
@@ -54,7 +56,8 @@ class ReplaySegments:
             slots = (torch.arange(first, total_added) - self.base) % replay.capacity
             rows = {key: value[slots.to(value.device)] for key, value in state.items() if key.startswith("data/")}
             name = f"seg_{first}.h5"
-            self.folder.mkdir(parents=True, exist_ok=True)
+            with writing(self.folder, "create the replay folder"):
+                self.folder.mkdir(parents=True, exist_ok=True)
             digest = save_checkpoint(
                 self.folder / name,
                 tensors=rows,
@@ -63,6 +66,7 @@ class ReplaySegments:
                 compression=self.compression,
             )
             self.segments.append({"name": name, "sha256": digest, "start": first, "count": total_added - first})
+            fault_point("replay.segment_sealed", self.folder / name)
         self.segments = [s for s in self.segments if s["start"] + s["count"] > window_start]
         self.total_added = total_added
         blob: dict[str, Any] = {"total_added": total_added, "segments": list(self.segments)}
@@ -94,7 +98,8 @@ class ReplaySegments:
         self.base = int(blob.get("base", 0))
         listed = {s["name"] for s in self.segments}
         for path in self.folder.glob("seg_*.h5"):  # written after the checkpoint by a run that then crashed
-            if path.name not in listed and int(path.stem.split("_")[1]) >= self.total_added:
+            start = path.stem.split("_", 1)[1]
+            if path.name not in listed and start.isdigit() and int(start) >= self.total_added:
                 path.unlink(missing_ok=True)
         for path in self.folder.glob("*.tmp"):  # a segment write cut short by a crash
             path.unlink(missing_ok=True)
