@@ -47,6 +47,7 @@ from ldectl.cli import (  # noqa: E402
     runs,
     scenarios,
     spec,
+    sweep,
     train,
     validate,
 )
@@ -63,6 +64,7 @@ for _module in (
     runs,
     eval_,
     bench,
+    sweep,
 ):
     _module.register(app)
 
@@ -70,3 +72,7 @@ for _module in (
 def run() -> None:
     """Console-script entry point."""
     app()
+
+
+if __name__ == "__main__":
+    run()

@@ -26,9 +26,10 @@ from ldectl.specs.base import FieldError
 from ldectl.specs.experiment import ExperimentSpec
 from ldectl.specs.formation import FORMATION_KINDS, FormationSpec, formation_adapter
 from ldectl.specs.scenario import FixedScenarioSpec, RandomScenarioSpec, scenario_adapter
+from ldectl.specs.sweep import SweepSpec
 
-SpecKind = Literal["scenario", "formation", "experiment"]
-SPEC_KINDS: tuple[SpecKind, ...] = ("scenario", "formation", "experiment")
+SpecKind = Literal["scenario", "formation", "experiment", "sweep"]
+SPEC_KINDS: tuple[SpecKind, ...] = ("scenario", "formation", "experiment", "sweep")
 LIBRARY = ("scenarios", "formations")
 SCENARIO_KINDS = ("fixed", "random")
 MAX_SPEC_BYTES = 4 * 1024 * 1024  # a spec file is a few hundred bytes; refuse what cannot be one
@@ -132,12 +133,14 @@ _EXPERIMENT_ONLY = set(ExperimentSpec.model_fields) - _SCENARIO_FIELDS - _fields
 
 
 def detect_kind(data: Any, where: str) -> SpecKind:
-    """Tell a formation, scenario or experiment apart by its ``kind`` and its keys."""
+    """Tell a formation, scenario, experiment or sweep apart by its ``kind`` and its keys."""
     if data is None:
         raise SpecError(where, "(top level)", "the file is empty; a spec is a mapping of fields (see `ldectl spec schema`)")
     if not isinstance(data, dict):
         raise SpecError(where, "(top level)", f"expected a mapping of fields, got {_type_name(data)}")
     kind = data.get("kind")
+    if kind == "sweep" or ("grids" in data and "kind" not in data):
+        return "sweep"
     if isinstance(kind, str) and kind in FORMATION_KINDS:
         return "formation"
     if isinstance(kind, str) and kind in SCENARIO_KINDS:
@@ -286,6 +289,8 @@ def build(data: Any, kind: SpecKind, where: str) -> BaseModel:
             return formation_adapter.validate_python(data)
         if kind == "scenario":
             return scenario_adapter.validate_python(data)
+        if kind == "sweep":
+            return SweepSpec.model_validate(data)
         return ExperimentSpec.model_validate(data)
     except ValidationError as exc:
         raise validation_error(exc, where, data) from None

@@ -1,9 +1,11 @@
 """Checking spec files of any kind: what `ldectl validate` runs for each path.
 
-A file's kind (scenario, formation, experiment) is read from its content. An
-experiment is also resolved: the scenario and formation it names are loaded
-(relative paths from the experiment's folder first) and checked as a pair, so
-a file that validates is one `ldectl train --config` can start from.
+A file's kind (scenario, formation, experiment, sweep) is read from its
+content. An experiment is also resolved: the scenario and formation it names
+are loaded (relative paths from the experiment's folder first) and checked as
+a pair, so a file that validates is one `ldectl train --config` can start
+from. A sweep is expanded into its cells, each resolved the same way, so a
+sweep that validates is one `ldectl sweep run` can start.
 """
 
 from __future__ import annotations
@@ -14,9 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from ldectl.errors import SpecError
+from ldectl.specs.cells import expand
 from ldectl.specs.experiment import ExperimentSpec
 from ldectl.specs.loading import SpecKind, build, detect_kind, read_yaml
 from ldectl.specs.resolve import resolve_pair
+from ldectl.specs.sweep import SweepSpec
 
 YAML_SUFFIXES = (".yaml", ".yml")
 
@@ -44,6 +48,8 @@ def validate_file(path: Path) -> FileCheck:
         spec = build(data, kind, str(path))
         if isinstance(spec, ExperimentSpec):
             resolve_pair(spec.scenario, spec.formation, base_dir=path.parent, where=str(path))
+        elif isinstance(spec, SweepSpec):
+            expand(spec, path.parent, str(path))
     except SpecError as exc:
         return FileCheck(str(path), kind, False, exc.line(), exc)
     return FileCheck(str(path), kind, True)

@@ -80,10 +80,7 @@ def train(
         if spec is None:
             raise ValueError("pass the experiment spec to train")
         spec = inline_specs(spec)
-        run = registry.new_run(
-            spec_text=to_yaml(spec), name=spec.name, algo=spec.algorithm.kind,
-            scenario=spec_label(spec.scenario), formation=spec_label(spec.formation), seed=spec.seed,
-        )
+        run = new_training_run(registry, spec)
         trainer = loop_for(spec)(spec, run=run, device=device, budget=budget)
         trainer.begin()
     run.update_manifest(
@@ -109,6 +106,16 @@ def train(
         frames=c.frames, episodes=c.episodes, updates=c.updates, wall_s=round(trainer.elapsed(), 3),
         best_score=c.best_score, best_step=c.best_frame, final_metrics=c.last_eval, best_metrics=c.best_eval,
         checkpoints=dict(manifest.get("checkpoints") or {}), run_dir=str(run.dir),
+    )
+
+
+def new_training_run(registry: Registry, spec: ExperimentSpec, *, run_key: str | None = None) -> Run:
+    """A fresh run of ``spec`` (status ``created``, no checkpoint yet): ``train(None, resume=run.id)`` then
+    trains it from the start. ``run_key`` ties the run to whatever asked for it (a sweep cell)."""
+    spec = inline_specs(spec)
+    return registry.new_run(
+        spec_text=to_yaml(spec), name=spec.name, algo=spec.algorithm.kind,
+        scenario=spec_label(spec.scenario), formation=spec_label(spec.formation), seed=spec.seed, run_key=run_key,
     )
 
 
