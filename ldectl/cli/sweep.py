@@ -72,15 +72,16 @@ def run(
         emit_json(payload)
     elif not quiet:
         _render_run(app_state, payload)
-    final = {c["label"]: c for c in payload.get("final", [])}
-    failed = [c for c in final.values() if c["state"] == "failed"]
-    if failed and not received:
-        first = failed[0]
-        raise fail(f"{len(failed)} of {len(final)} cells failed: {first['label']}: {first['error']}: "
-                   f"see `ldectl sweep status {path}`; run the sweep again to retry", ExitCode.UNEXPECTED)
     if received:
         raise fail(f"interrupted: running cells were checkpointed: run `ldectl sweep run {path}` again to continue",
                    ExitCode.INTERRUPTED)
+    final = payload.get("final", [])
+    unfinished = [c for c in final if c["state"] not in ("finished", "running", "queued")]
+    if unfinished:
+        first = unfinished[0]
+        why = first["error"] or first["state"]
+        raise fail(f"{len(unfinished)} of {len(final)} cells did not finish: {first['label']} {first['state']} ({why}): "
+                   f"run `ldectl sweep run {path}` again to continue them", ExitCode.UNEXPECTED)
 
 
 @sweep_app.command("status")

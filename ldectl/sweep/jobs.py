@@ -60,7 +60,7 @@ class JobOutcome:
     label: str
     outcome: str
     run_id: str | None = None
-    trained: str | None = None  # "started", "resumed" or None (already trained)
+    trained: str | None = None  # "started" (a new run), "resumed" (an existing run trained on) or None (trained already)
     evaluated: list[str] = field(default_factory=list)
     error: str | None = None
 
@@ -149,6 +149,7 @@ def run_job(job: CellJob, should_stop: Callable[[], bool] = lambda: False) -> Jo
     torch.set_num_threads(job.threads)
     registry = Registry(job.registry).open(create=True)
     run = registry.find_by_key(job.run_key)
+    created = run is None
     if run is None:
         run = new_training_run(registry, spec_from_text(job.spec_text, job.label), run_key=job.run_key)
     outcome = JobOutcome(job.label, "finished", run.id)
@@ -159,7 +160,7 @@ def run_job(job: CellJob, should_stop: Callable[[], bool] = lambda: False) -> Jo
         try:
             manifest = run.update_manifest(worker=worker_info(), last_error=None)
             if manifest.get("status") != "finished":
-                outcome.trained = "started" if not (manifest.get("checkpoints") or {}).get("last") else "resumed"
+                outcome.trained = "started" if created else "resumed"
                 result = train(None, registry=registry, resume=run.id, should_stop=should_stop)
                 if result.status != "finished":
                     outcome.outcome = "interrupted"

@@ -145,8 +145,8 @@ def _summary(plan: SweepPlan, outcomes: list[JobOutcome]) -> dict[str, Any]:
     after = cell_states(plan.sweep.cells, plan.sweep.name, plan.registry)
     return {
         "started": [o.label for o in outcomes if o.trained == "started"],
-        "resumed": [o.label for o in outcomes if o.trained == "resumed" or (plan.actions.get(o.label) == "resume"
-                                                                             and o.trained is None)],
+        "resumed": [o.label for o in outcomes if o.trained == "resumed"],
+        "evaluated": [o.label for o in outcomes if o.evaluated],
         "final": [s.to_json() for s in after],
         "counts": counts(after),
     }

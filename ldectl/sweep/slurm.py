@@ -39,6 +39,11 @@ MAX_TIMEOUT_REQUEUES = 3
 SUBMITIT_FIX = "pip install 'ldectl[cluster]'"
 
 
+LIVE_STATES = frozenset({"PENDING", "CONFIGURING", "RUNNING", "COMPLETING", "SUSPENDED", "REQUEUED", "REQUEUE_HOLD",
+                         "REQUEUE_FED", "RESIZING", "SIGNALING", "STAGE_OUT"})
+"""Job states in which a job still holds its cell: ``squeue`` also lists jobs that just ended, for a while."""
+
+
 def job_name(sweep: str) -> str:
     """The SLURM job name of a sweep's array (what ``squeue --name`` finds)."""
     return f"ldectl-{sweep}"
@@ -175,7 +180,7 @@ def queue(sweep: str) -> dict[str, str]:
     states = {}
     for line in out.stdout.splitlines():
         job_id, _, state = line.strip().partition("|")
-        if job_id:
+        if job_id and state in LIVE_STATES:
             states[job_id] = state
     return states
 
