@@ -44,6 +44,7 @@ from ldectl.cli import (  # noqa: E402
     compare,
     formations,
     plot,
+    report,
     runs,
     scenarios,
     spec,
@@ -65,6 +66,7 @@ for _module in (
     eval_,
     bench,
     sweep,
+    report,
 ):
     _module.register(app)
 
