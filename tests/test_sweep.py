@@ -182,7 +182,8 @@ def test_local_sweep_resumes_only_a_killed_cell_then_starts_nothing(tmp_path):
     assert victim is not None, "no cell started training"
     os.kill(victim["worker"]["pid"], signal.SIGKILL)
     out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 1, err.decode()[-800:]
+    assert proc.returncode == 130, err.decode()[-800:]
+    assert b"cells were interrupted" in err
     first = json.loads(out)
     states = {c["label"]: c["state"] for c in first["final"]}
     assert states.pop(victim["name"]) == "interrupted"

@@ -75,13 +75,18 @@ def run(
     if received:
         raise fail(f"interrupted: running cells were checkpointed: run `ldectl sweep run {path}` again to continue",
                    ExitCode.INTERRUPTED)
+    # Cells that did not finish: failed ones raised (exit 1, as any unexpected error); interrupted ones lost their
+    # worker (a kill, a crash of the machine) and continue exactly when the sweep is run again (exit 130).
     final = payload.get("final", [])
-    unfinished = [c for c in final if c["state"] not in ("finished", "running", "queued")]
-    if unfinished:
-        first = unfinished[0]
-        why = first["error"] or first["state"]
-        raise fail(f"{len(unfinished)} of {len(final)} cells did not finish: {first['label']} {first['state']} ({why}): "
-                   f"run `ldectl sweep run {path}` again to continue them", ExitCode.UNEXPECTED)
+    failed = [c for c in final if c["state"] == "failed"]
+    interrupted = [c for c in final if c["state"] in ("interrupted", "pending")]
+    if failed:
+        first = failed[0]
+        raise fail(f"{len(failed)} of {len(final)} cells failed: {first['label']}: {first['error']}: see `ldectl sweep "
+                   f"status {path}`; run the sweep again to retry them", ExitCode.UNEXPECTED)
+    if interrupted:
+        raise fail(f"{len(interrupted)} of {len(final)} cells were interrupted ({interrupted[0]['label']} first): "
+                   f"run `ldectl sweep run {path}` again to continue them", ExitCode.INTERRUPTED)
 
 
 @sweep_app.command("status")

@@ -205,10 +205,11 @@ def _make_cell(
     sweep: str, grid_name: str, grid: GridSpec, values: dict[str, Any], base: ExperimentSpec, folder: Path, where: str
 ) -> Cell:
     at = f"grids.{grid_name}"
+    inner = "experiment"  # the outer error names the file, the grid and the cell
     spec = base
     try:
         if "algorithm" in values:
-            spec = revalidate(spec, at, algorithm=switch_algorithm(spec.algorithm, str(values["algorithm"])))
+            spec = revalidate(spec, inner, algorithm=switch_algorithm(spec.algorithm, str(values["algorithm"])))
         changes: dict[str, Any] = {}
         for axis, loader in (("scenario", load_scenario), ("formation", load_formation)):
             if axis in values:
@@ -216,13 +217,13 @@ def _make_cell(
         if "seed" in values:
             changes["seed"] = values["seed"]
         if changes:
-            spec = revalidate(spec, at, **changes)
-        spec = inline_specs(spec, base_dir=folder, where=f"{where}: {at}")
+            spec = revalidate(spec, inner, **changes)
+        spec = inline_specs(spec, base_dir=folder, where=inner)
         fields = dict(grid.set)
         if "reward" in values:
             fields.update({"scenario.reward.preset": values["reward"], "scenario.reward.terms": None})
         fields.update({k: v for k, v in values.items() if k not in AXIS_NAMES})
-        spec = _set_fields(spec, fields, at)
+        spec = _set_fields(spec, fields, inner)
     except SpecError as exc:
         raise SpecError(where, f"{at} cell {_short(values)}", exc.line()) from None
     shown = {k: _display(v) for k, v in values.items()}
