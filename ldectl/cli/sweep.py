@@ -72,6 +72,9 @@ def run(
         emit_json(payload)
     elif not quiet:
         _render_run(app_state, payload)
+    if received and executor == "slurm":
+        raise fail(f"stopped waiting: the submitted jobs stay in the SLURM queue: follow them with `ldectl sweep status "
+                   f"{path}`", ExitCode.INTERRUPTED)
     if received:
         raise fail(f"interrupted: running cells were checkpointed: run `ldectl sweep run {path}` again to continue",
                    ExitCode.INTERRUPTED)
@@ -106,7 +109,9 @@ def status(
         emit_json(payload)
         return
     out = state(ctx).out
-    out.print(_cells_table(payload["cells"], f"sweep {payload['sweep']} in {payload['registry']}"))
+    order = {name: i for i, name in enumerate(payload["counts"])}
+    by_state = sorted(payload["cells"], key=lambda c: order[c["state"]])  # stable: file order within a state
+    out.print(_cells_table(by_state, f"sweep {payload['sweep']} in {payload['registry']}"))
     out.print("  ".join(f"{name} {n}" for name, n in payload["counts"].items()))
 
 
