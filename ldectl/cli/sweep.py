@@ -20,8 +20,8 @@ sweep_app = typer.Typer(help="Run a sweep (a grid of experiments from one file) 
 SweepArgument = Annotated[Path, typer.Argument(metavar="SWEEP.yaml", help="The sweep file (`ldectl spec schema sweep`).")]
 LogsOption = Annotated[
     Path | None,
-    typer.Option("--logs", help="submitit's folder for SLURM job files and logs [default: slurm-logs/<sweep> beside the "
-                 "registry].", show_default=False),
+    typer.Option("--logs", help="submitit's folder for SLURM job files and logs (default: slurm-logs/SWEEP beside the "
+                 "registry).", show_default=False),
 ]
 
 
@@ -51,8 +51,8 @@ def run(
     ctx: typer.Context,
     path: SweepArgument,
     executor: Annotated[str, typer.Option("--executor", help="local (processes on this machine) or slurm (a job array).")] = "local",
-    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Local jobs at once [default: cores / the sweep's "
-                                             "resources.cpus].", show_default=False)] = None,
+    jobs: Annotated[int | None, typer.Option("--jobs", min=1, help="Local jobs at once (default: the cores / the "
+                                             "sweep's resources.cpus).", show_default=False)] = None,
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the cells, what would run, and the SLURM job script.")] = False,
     wait: Annotated[bool, typer.Option("--wait", help="With slurm: block until the submitted jobs have left the queue.")] = False,
     registry: RegistryOption = None,
