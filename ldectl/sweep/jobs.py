@@ -100,6 +100,10 @@ def worker_lock(run_dir: Path) -> Iterator[bool]:
         except BlockingIOError:
             yield False
             return
+        except OSError as exc:  # e.g. ENOLCK on a network filesystem without lock support
+            logger.warning("cannot lock %s (%s); working on the run without its worker lock", run_dir, exc)
+            yield True
+            return
         try:
             yield True
         finally:
@@ -120,6 +124,8 @@ def lock_held(run_dir: Path) -> bool:
             fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
             return True
+        except OSError:  # no locks on this filesystem: the manifest's status is all there is
+            return False
         fcntl.flock(handle, fcntl.LOCK_UN)
     return False
 
