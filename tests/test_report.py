@@ -82,3 +82,13 @@ def test_report_numbers_are_the_stored_evaluations_and_missing_cells_are_listed(
     claims = {(c["subject"], c["metric"]): c for c in report["comparison"]["paper"] if c["part"] == "random"}
     assert claims[("lde-maddpg", "completion_rate")]["value"] == 0.975
     assert claims[("lde-maddpg", "completion_rate")]["ours"]["n_seeds"] == 1
+
+
+def test_report_of_a_sweep_not_run_yet_lists_every_cell_as_missing(tmp_path):
+    result = invoke("report", str(SMOKE), "--registry", str(tmp_path / "none"), "--out", str(tmp_path / "out"), "--json")
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)["report"]
+    assert report["cells"]["finished"] == 0
+    assert [m["state"] for m in report["cells"]["missing"]] == ["pending"] * 7
+    assert "comparison" not in report and json.loads(result.stdout)["figures"] == []
+    assert (tmp_path / "out" / "report.md").read_text().count("| pending |") == 7
