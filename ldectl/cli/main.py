@@ -44,9 +44,11 @@ from ldectl.cli import (  # noqa: E402
     compare,
     formations,
     plot,
+    report,
     runs,
     scenarios,
     spec,
+    sweep,
     train,
     validate,
 )
@@ -63,6 +65,8 @@ for _module in (
     runs,
     eval_,
     bench,
+    sweep,
+    report,
 ):
     _module.register(app)
 

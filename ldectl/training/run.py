@@ -111,10 +111,7 @@ def train(
         if spec is None:
             raise ValueError("pass the experiment spec to train")
         spec = inline_specs(spec)
-        run = registry.new_run(
-            spec_text=to_yaml(spec), name=spec.name, algo=spec.algorithm.kind,
-            scenario=spec_label(spec.scenario), formation=spec_label(spec.formation), seed=spec.seed,
-        )
+        run = new_training_run(registry, spec)
         lock = run.writer_lock().acquire()
         try:
             trainer = loop_for(spec)(spec, run=run, device=device, budget=budget)
@@ -191,6 +188,16 @@ def _kept_checkpoint(run: Run, exc: DiskError) -> DiskError:
     else:
         kept = f"run {run.id} has no checkpoint yet"
     return DiskError(f"{exc.what} ({kept})", exc.where, f"{exc.fix}; then continue with `ldectl train --resume {run.id}`")
+
+
+def new_training_run(registry: Registry, spec: ExperimentSpec, *, run_key: str | None = None) -> Run:
+    """A fresh run of ``spec`` (status ``created``, no checkpoint yet): ``train(None, resume=run.id)`` then
+    trains it from the start. ``run_key`` ties the run to whatever asked for it (a sweep cell)."""
+    spec = inline_specs(spec)
+    return registry.new_run(
+        spec_text=to_yaml(spec), name=spec.name, algo=spec.algorithm.kind,
+        scenario=spec_label(spec.scenario), formation=spec_label(spec.formation), seed=spec.seed, run_key=run_key,
+    )
 
 
 def _resumed(run: Run, *, budget: BudgetSpec | None, device: str | None, checkpoint: str | None = None) -> TrainingLoop:
