@@ -48,6 +48,7 @@ from ldectl.cli import (  # noqa: E402
     scenarios,
     spec,
     train,
+    tune,
     validate,
 )
 from ldectl.cli import eval as eval_  # noqa: E402  (the module is named after its command)
@@ -60,6 +61,7 @@ for _module in (
     scenarios,
     spec,
     train,
+    tune,
     runs,
     eval_,
     bench,
@@ -70,3 +72,7 @@ for _module in (
 def run() -> None:
     """Console-script entry point."""
     app()
+
+
+if __name__ == "__main__":
+    run()

@@ -18,12 +18,13 @@ class SpecKindChoice(str, Enum):
     scenario = "scenario"
     formation = "formation"
     experiment = "experiment"
+    tune = "tune"
 
 
 @spec_app.command("schema")
 def schema(
     ctx: typer.Context,
-    kind: Annotated[SpecKindChoice, typer.Argument(metavar="KIND", help="scenario, formation or experiment.")],
+    kind: Annotated[SpecKindChoice, typer.Argument(metavar="KIND", help="scenario, formation, experiment or tune.")],
     json_output: JsonOption = False,
 ) -> None:
     """Print the JSON Schema of a spec kind (save it and point your editor's YAML support at it)."""

@@ -92,7 +92,8 @@ def train_command(
     device: SpecDeviceOption = None,
     registry: RegistryOption = None,
     name: Annotated[str | None, typer.Option("--name", help="Label for the run ([A-Za-z0-9._-], not a path).")] = None,
-    preset: Annotated[str | None, typer.Option("--preset", help="Named hyperparameter set: paper (table 2).")] = None,
+    preset: Annotated[str | None, typer.Option("--preset", help="Named hyperparameter set: paper (table 2, none of our departures), a tuned preset "
+                                                       "(ldectl tune export), or a preset file.")] = None,
     resume: Annotated[str | None, typer.Option("--resume", help="Continue this run exactly where it stopped.")] = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,

@@ -27,6 +27,7 @@ from ldectl.specs.loading import (
     shipped_names,
 )
 from ldectl.specs.scenario import RandomObstaclesSpec, RandomScenarioSpec, scenario_adapter
+from ldectl.specs.tune import TuneSpec
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 PAPER_SPEED_LIMIT = RandomObstaclesSpec.model_fields["speed_max"].default
@@ -150,13 +151,15 @@ def scenario_summary(spec: BaseModel, name: str) -> dict[str, Any]:
 
 
 def spec_schema(kind: str) -> dict[str, Any]:
-    """The JSON Schema of a ``scenario``, ``formation`` or ``experiment`` file."""
+    """The JSON Schema of a ``scenario``, ``formation``, ``experiment`` or ``tune`` file."""
     if kind == "scenario":
         schema = scenario_adapter.json_schema()
     elif kind == "formation":
         schema = formation_adapter.json_schema()
     elif kind == "experiment":
         schema = ExperimentSpec.model_json_schema()
+    elif kind == "tune":
+        schema = TuneSpec.model_json_schema()
     else:
         raise SpecError(f"spec kind '{kind}'", "unknown", f"use one of: {', '.join(SPEC_KINDS)}")
     return {"$schema": JSON_SCHEMA_DIALECT, "title": f"ldectl {kind} spec", **{k: v for k, v in schema.items() if k != "title"}}

@@ -27,9 +27,10 @@ from ldectl.specs.experiment import ALGORITHM_NAMES, ExperimentSpec
 from ldectl.specs.formation import FORMATION_KINDS, FormationSpec, formation_adapter
 from ldectl.specs.obstacles import MOTION_KINDS
 from ldectl.specs.scenario import FixedScenarioSpec, RandomScenarioSpec, scenario_adapter
+from ldectl.specs.tune import TuneSpec
 
-SpecKind = Literal["scenario", "formation", "experiment"]
-SPEC_KINDS: tuple[SpecKind, ...] = ("scenario", "formation", "experiment")
+SpecKind = Literal["scenario", "formation", "experiment", "tune"]
+SPEC_KINDS: tuple[SpecKind, ...] = ("scenario", "formation", "experiment", "tune")
 LIBRARY = ("scenarios", "formations")
 SCENARIO_KINDS = ("fixed", "random")
 MAX_SPEC_BYTES = 4 * 1024 * 1024  # a spec file is a few hundred bytes; refuse what cannot be one
@@ -144,6 +145,8 @@ def detect_kind(data: Any, where: str) -> SpecKind:
     if isinstance(kind, str) and kind in SCENARIO_KINDS:
         return "scenario"
     keys = {k for k in data if isinstance(k, str)}
+    if "space" in keys:
+        return "tune"
     if keys & _EXPERIMENT_ONLY:
         return "experiment"
     if keys & _FORMATION_ONLY:
@@ -285,6 +288,8 @@ def build(data: Any, kind: SpecKind, where: str) -> BaseModel:
             return formation_adapter.validate_python(data)
         if kind == "scenario":
             return scenario_adapter.validate_python(data)
+        if kind == "tune":
+            return TuneSpec.model_validate(data)
         return ExperimentSpec.model_validate(data)
     except ValidationError as exc:
         raise validation_error(exc, where, data) from None

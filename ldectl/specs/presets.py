@@ -1,18 +1,25 @@
-"""Named hyperparameter sets for `ldectl train --preset NAME`: plain functions from spec to spec.
+"""Named hyperparameter sets for `ldectl train --preset NAME`.
 
-:data:`PRESETS` maps each ``--preset`` name to its function. A preset returns
-a new, validated experiment; it never touches the scenario or formation.
+Two kinds, one namespace: the built-in functions of :data:`PRESETS`
+(``paper``), and preset files — the shipped ``ldectl/library/presets/*.yaml``,
+written by ``ldectl tune export`` from a study's best trial — each a
+:class:`PresetFile`: a learner and dotted field values, with the study's
+budget and objective recorded beside them. A preset returns a new, validated
+experiment; it never touches the scenario or formation.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-from pydantic import ValidationError
+from pydantic import Field, ValidationError
 
-from ldectl.errors import SpecError
-from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
-from ldectl.specs.loading import validation_error
+from ldectl.errors import SpecError, UsageError
+from ldectl.specs.base import VersionedSpec
+from ldectl.specs.experiment import ALGORITHM_NAMES, BudgetSpec, ExperimentSpec
+from ldectl.specs.loading import library_dir, read_yaml, validation_error
 
 PAPER_TABLE_2 = {"batch_size": 512, "gamma": 0.95, "tau": 0.01, "lr_actor": 1e-4, "lr_critic": 1e-3, "buffer_size": 1_000_000}
 """The paper's table 2 hyperparameters."""
@@ -67,3 +74,66 @@ def revalidate(spec: ExperimentSpec, where: str, **changes: object) -> Experimen
         raise validation_error(exc, where) from None
     except (TypeError, ValueError) as exc:
         raise SpecError(where, "(top level)", str(exc)) from None
+
+
+class PresetFile(VersionedSpec):
+    """A named set of experiment field values for one learner (what ``ldectl tune export`` writes)."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_-]{1,64}$", description="The --preset name (the file stem).")
+    description: str | None = Field(default=None, description="Where the values come from.")
+    algorithm: str = Field(description="The learner the values are for; --preset switches the experiment to it.")
+    values: dict[str, Any] = Field(description="Dotted experiment field → value.")
+    study: dict[str, Any] | None = Field(default=None, description="The study that chose them: budget, objective, best value.")
+
+
+def preset_names() -> list[str]:
+    """Every --preset name: the built-in ones, then the shipped preset files."""
+    return [*PRESETS, *sorted(p.stem for p in library_dir("presets").glob("*.yaml") if p.stem not in PRESETS)]
+
+
+def load_preset_file(path: Path) -> PresetFile:
+    """A preset file, validated; its learner must be one the registry knows."""
+    data = read_yaml(path)
+    try:
+        preset = PresetFile.model_validate(data)
+    except ValidationError as exc:
+        raise validation_error(exc, str(path), data) from None
+    if preset.algorithm not in ALGORITHM_NAMES:
+        raise SpecError(str(path), "algorithm", f"unknown learner {preset.algorithm!r}; use one of: {', '.join(ALGORITHM_NAMES)}")
+    return preset
+
+
+def apply_preset(spec: ExperimentSpec, name: str, switch: Callable[[Any, str], Any]) -> ExperimentSpec:
+    """``spec`` under preset ``name`` (built-in or a shipped file); ``switch`` changes the learner kind
+    keeping the shared hyperparameters (:func:`ldectl.specs.resolve.switch_algorithm`)."""
+    if name in PRESETS:
+        return PRESETS[name](spec)
+    if name.endswith((".yaml", ".yml")) or "/" in name:
+        path = Path(name)
+        if not path.is_file():
+            raise SpecError(name, "file not found", "check the path of the preset file")
+    else:
+        path = library_dir("presets") / f"{name}.yaml"
+        if not path.is_file():
+            raise UsageError(f"unknown preset {name!r}", "--preset", f"use one of: {', '.join(preset_names())}, or a preset file")
+    preset = load_preset_file(path)
+    if spec.algorithm.kind != preset.algorithm:
+        spec = revalidate(spec, f"--preset {name}", algorithm=switch(spec.algorithm, preset.algorithm))
+    return with_values(spec, preset.values, f"preset {path}")
+
+
+def with_values(spec: ExperimentSpec, values: dict[str, Any], where: str) -> ExperimentSpec:
+    """``spec`` with each dotted field of ``values`` set, validated as a whole."""
+    data = spec.model_dump(mode="python")
+    for path, value in values.items():
+        node = data
+        parts = path.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise SpecError(where, path, f"'{part}' is not a section of the experiment")
+            node = node[part]
+        node[parts[-1]] = value
+    try:
+        return ExperimentSpec.model_validate(data)
+    except ValidationError as exc:
+        raise validation_error(exc, where) from None

@@ -30,7 +30,7 @@ from ldectl.errors import CheckpointError, SpecError, UsageError
 from ldectl.specs.checks import check_pair
 from ldectl.specs.experiment import ALGORITHM_NAMES, ALGORITHM_SPECS, AlgorithmSpec, BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import load_experiment, load_formation, load_scenario, parse_yaml_text, spec_label, validation_error
-from ldectl.specs.presets import PRESETS, revalidate
+from ldectl.specs.presets import apply_preset, revalidate
 from ldectl.specs.scenario import scenario_adapter
 
 _algorithm_adapter: TypeAdapter[AlgorithmSpec] = TypeAdapter(AlgorithmSpec)
@@ -70,9 +70,7 @@ def resolve_experiment(config: Path | None, overrides: TrainOverrides | None = N
     if overrides.algo is not None and overrides.algo != spec.algorithm.kind:
         spec = revalidate(spec, "--algo", algorithm=switch_algorithm(spec.algorithm, overrides.algo))
     if overrides.preset is not None:
-        if overrides.preset not in PRESETS:
-            raise UsageError(f"unknown preset {overrides.preset!r}", "--preset", f"use one of: {', '.join(PRESETS)}")
-        spec = PRESETS[overrides.preset](spec)
+        spec = apply_preset(spec, overrides.preset, switch_algorithm)
     changes: dict[str, object] = {}
     for field in ("scenario", "formation", "seed", "device", "name"):
         value = getattr(overrides, field)

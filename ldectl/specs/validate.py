@@ -17,6 +17,7 @@ from ldectl.errors import SpecError
 from ldectl.specs.experiment import ExperimentSpec
 from ldectl.specs.loading import SpecKind, build, detect_kind, read_yaml
 from ldectl.specs.resolve import resolve_pair
+from ldectl.specs.tune import TuneSpec, check_tune_space
 
 YAML_SUFFIXES = (".yaml", ".yml")
 
@@ -44,6 +45,8 @@ def validate_file(path: Path) -> FileCheck:
         spec = build(data, kind, str(path))
         if isinstance(spec, ExperimentSpec):
             resolve_pair(spec.scenario, spec.formation, base_dir=path.parent, where=str(path))
+        elif isinstance(spec, TuneSpec):
+            check_tune_space(spec, path)
     except SpecError as exc:
         return FileCheck(str(path), kind, False, exc.line(), exc)
     return FileCheck(str(path), kind, True)

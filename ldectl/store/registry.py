@@ -46,7 +46,7 @@ logger = logging.getLogger(__name__)
 REGISTRY_FORMAT_MAJOR = 1
 FORMAT_TEXT = f"ldectl-registry {REGISTRY_FORMAT_MAJOR}"
 MANIFEST_SCHEMA_VERSION = 1
-RUN_STATUSES = ("created", "running", "interrupted", "finished", "failed")
+RUN_STATUSES = ("created", "running", "interrupted", "finished", "failed", "pruned")
 
 RUN_ID_RE = re.compile(r"^\d{8}T\d{6}Z-[0-9a-f]{6}$")
 LABEL_RE = re.compile(r"^[A-Za-z0-9._-]{1,128}$")
@@ -56,7 +56,7 @@ _STEP_FILE_RE = re.compile(r"^step_(\d+)\.h5$")
 # What a registry folder may hold before it has a FORMAT file (the repo ships
 # registry/README.md); anything else means the user pointed at the wrong folder.
 _REGISTRY_ENTRIES = frozenset(
-    {"FORMAT", "runs", "README.md", ".gitignore", ".gitkeep", "index.sqlite"}
+    {"FORMAT", "runs", "README.md", ".gitignore", ".gitkeep", "index.sqlite", "tune"}
     | {f"index.sqlite{s}" for s in ("-wal", "-shm", "-journal")}
 )
 _IMMUTABLE_KEYS = frozenset({"schema_version", "run_id", "created_at", "run_key", "spec_hash"})

@@ -150,6 +150,9 @@ class TrainingLoop:
         }
         self._obs: Observation | None = None
         self._started_at: float | None = None
+        # called with (frames, score) after each held-out evaluation; True stops the run as "pruned"
+        self.on_eval: Callable[[int, float], bool] | None = None
+        self._pruned = False
 
     # -- what a loop supplies --------------------------------------------------
 
@@ -222,7 +225,8 @@ class TrainingLoop:
         )
 
     def train(self, *, should_stop: Callable[[], bool] | None = None, observer: TrainObserver | None = None) -> str:
-        """Run until the budget is spent (``"finished"``) or ``should_stop()`` (``"interrupted"``).
+        """Run until the budget is spent (``"finished"``), ``should_stop()`` (``"interrupted"``) or
+        :attr:`on_eval` asks to stop (``"pruned"``).
 
         Either way the state is checkpointed at the end (when a run is attached).
         """
@@ -238,6 +242,9 @@ class TrainingLoop:
                 self.iteration()
                 if observer is not None:
                     observer.update(self.snapshot())
+                if self._pruned:
+                    status = "pruned"
+                    break
                 if stop():
                     status = "interrupted"
                     break
@@ -352,6 +359,8 @@ class TrainingLoop:
                     "score": score, "best": is_best, "eval_episodes": t.eval_episodes, "eval_seed": t.eval_seed, **means})
         if is_best and self.run is not None:
             self.checkpoint_now(best=True)
+        if self.on_eval is not None and self.on_eval(c.frames, score):
+            self._pruned = True
         return result
 
     def _emit(self, record: dict[str, Any]) -> None:

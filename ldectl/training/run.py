@@ -62,6 +62,8 @@ def train(
     device: str | None = None,
     observer: TrainObserver | None = None,
     should_stop: Callable[[], bool] | None = None,
+    on_eval: Callable[[int, float], bool] | None = None,
+    on_start: Callable[[str], None] | None = None,
 ) -> TrainResult:
     """Train ``spec`` into a new run of ``registry``, or continue run ``resume`` exactly where its last
     checkpoint left it.
@@ -69,7 +71,9 @@ def train(
     With ``resume``, ``spec`` must be None (the run's own spec is used) and
     ``budget``, when given, is the new total budget. ``device`` overrides the
     spec's. On ``should_stop()`` the state is checkpointed and the run marked
-    ``interrupted``; on an exception it is marked ``failed``.
+    ``interrupted``; on an exception it is marked ``failed``. ``on_eval(frames, score)`` is called
+    after each held-out evaluation; when it returns True the run stops, checkpointed, as ``pruned``.
+    ``on_start(run_id)`` is called once the run exists, before any training.
     """
     if resume is not None:
         if spec is not None:
@@ -86,6 +90,9 @@ def train(
         )
         trainer = loop_for(spec)(spec, run=run, device=device, budget=budget)
         trainer.begin()
+    trainer.on_eval = on_eval
+    if on_start is not None:
+        on_start(run.id)
     run.update_manifest(
         status="running", budget=trainer.budget.model_dump(mode="json"), device=str(trainer.device),
         num_envs=trainer.spec.training.num_envs,
