@@ -4,7 +4,8 @@
 its data: the batched world and its tape (for exact resume), the learner
 built from the registry, the named random streams, the counters, the
 held-out evaluations that pick ``best``, the ``metrics.jsonl`` records, the
-checkpoints (``best`` and ``last``) and their restoration, and the loop that
+checkpoints (``best`` and ``last``, each followed by a rebuild of
+``metrics.h5``) and their restoration, and the loop that
 runs iterations until the budget is spent or a stop is asked for. A
 subclass supplies :meth:`TrainingLoop.iteration` (collect, then update) and
 whatever state of its own a checkpoint must carry (:meth:`loop_state`,
@@ -44,6 +45,7 @@ from ldectl.store.checkpoint import (
     save_checkpoint,
     split_state,
 )
+from ldectl.store.metrics_h5 import rebuild_metrics_h5
 from ldectl.store.registry import Run
 from ldectl.training.seeds import SEEDS_PER_EXPERIMENT, STREAM_INIT, derive_seed
 from ldectl.training.world_tape import WorldTape
@@ -144,6 +146,7 @@ class TrainingLoop:
         )
         self.counters = Counters(next_eval=t.eval_every, next_checkpoint=t.checkpoint_every, next_log=t.log_every)
         self.records: list[dict[str, Any]] = []
+        self.notes: list[dict[str, Any]] = []  # how a resumed run differs from an exact continuation: {"kind", "message", ...}
         self.tape = WorldTape(self.world)
         self.generators = {
             name: torch.Generator().manual_seed(derive_seed(spec.seed, stream)) for name, stream in self.streams.items()
@@ -287,16 +290,22 @@ class TrainingLoop:
     def log_eval_checkpoint_when_due(self, log_extra: dict[str, Any] | None = None) -> None:
         """Write the ``update`` record, run the held-out evaluation and the checkpoint whose frame counts came due."""
         c, t = self.counters, self.spec.training
-        if c.frames >= c.next_log:
-            self._log_updates(log_extra or {})
+        log_due, eval_due, checkpoint_due = c.frames >= c.next_log, c.frames >= c.next_eval, c.frames >= c.next_checkpoint
+        # Every counter moves on before anything is written: the checkpoint a new best score writes
+        # during this evaluation then holds the counters of the state after this step, so a run resumed
+        # from it evaluates and checkpoints at exactly the frames an uninterrupted run does.
+        if log_due:
             c.next_log += t.log_every * max(1, (c.frames - c.next_log) // t.log_every + 1)
-        if c.frames >= c.next_eval:
-            self.evaluate_now()
+        if eval_due:
             c.next_eval += t.eval_every * max(1, (c.frames - c.next_eval) // t.eval_every + 1)
-        if c.frames >= c.next_checkpoint:
-            if c.last_checkpoint_frame != c.frames:
-                self.checkpoint_now()
+        if checkpoint_due:
             c.next_checkpoint += t.checkpoint_every * max(1, (c.frames - c.next_checkpoint) // t.checkpoint_every + 1)
+        if log_due:
+            self._log_updates(log_extra or {})
+        if eval_due:
+            self.evaluate_now()
+        if checkpoint_due and c.last_checkpoint_frame != c.frames:
+            self.checkpoint_now()
 
     def exploration_record(self) -> dict[str, Any]:
         """Fields of a ``train`` record that describe the loop's exploration (e.g. ``noise_std``)."""
@@ -386,22 +395,37 @@ class TrainingLoop:
             path = self.run.checkpoint_path(c.frames)
         else:
             persistent = self.write_persistent()
-            tensors, blobs = self.state_tensors()
-            blobs |= persistent
-            path = self.run.checkpoint_path(c.frames)
-            save_checkpoint(
-                path,
-                tensors=tensors,
-                attrs={"kind": TRAINING_CHECKPOINT, "run_id": self.run.id, "step": c.frames, "algo": self.spec.algorithm.kind,
-                       "spec_hash": self.run.manifest.get("spec_hash", "")},
-                spec_text=self.spec_text,
-                json_blobs=blobs,
-            )
-            c.last_checkpoint_frame = c.frames
+            # the stored counters say that this state is on disk, so a run resumed from it never writes it twice
+            previous, c.last_checkpoint_frame = c.last_checkpoint_frame, c.frames
+            try:
+                tensors, blobs = self.state_tensors()
+                blobs |= persistent
+                path = self.run.checkpoint_path(c.frames)
+                save_checkpoint(
+                    path,
+                    tensors=tensors,
+                    attrs={"kind": TRAINING_CHECKPOINT, "run_id": self.run.id, "step": c.frames,
+                           "algo": self.spec.algorithm.kind, "spec_hash": self.run.manifest.get("spec_hash", "")},
+                    spec_text=self.spec_text,
+                    json_blobs=blobs,
+                )
+            except BaseException:
+                c.last_checkpoint_frame = previous
+                raise
         self.run.record_checkpoint(c.frames, path, best=best, score=c.best_score if best else None,
                                    keep_last=self.spec.training.keep_checkpoints)
         self.prune_persistent()
+        self.rebuild_metrics_file()
         return path
+
+    def rebuild_metrics_file(self) -> None:
+        """Rebuild the run's ``metrics.h5`` from its log; a failure is logged, never fatal (it is derived data)."""
+        if self.run is None:
+            return
+        try:
+            rebuild_metrics_h5(self.run)
+        except OSError as exc:
+            logger.warning("cannot rebuild %s (%s); `ldectl runs reindex` rebuilds it later", self.run.dir / "metrics.h5", exc)
 
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         """The whole checkpoint state as named tensors and JSON blobs.
@@ -426,6 +450,7 @@ class TrainingLoop:
         try:
             tensors = checkpoint.tensors
             self.counters = Counters(**checkpoint.json_blobs["trainer"])
+            self.counters.last_checkpoint_frame = self.counters.frames  # this state is the checkpoint on disk
             learner = join_state(tensors, checkpoint.json_blobs["learner"])
             self.algo.load_state_dict(_to_device(learner, self.device))
             restore_rng_state(tensors, self.generators)

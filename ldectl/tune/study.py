@@ -137,7 +137,7 @@ def is_stale(trial: FrozenTrial, registry: Registry) -> bool:
     run_id = trial.user_attrs.get("run_id")
     if alive is None and run_id:
         try:
-            status = registry.get(run_id).manifest.get("status")
+            status = registry.get(run_id).status()  # "interrupted" once its writer lock is free
         except (RunNotFoundError, UsageError):
             return False
         return status in ("interrupted", "failed")
