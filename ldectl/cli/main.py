@@ -50,6 +50,7 @@ from ldectl.cli import (  # noqa: E402
     spec,
     sweep,
     train,
+    tune,
     validate,
 )
 from ldectl.cli import eval as eval_  # noqa: E402  (the module is named after its command)
@@ -62,6 +63,7 @@ for _module in (
     scenarios,
     spec,
     train,
+    tune,
     runs,
     eval_,
     bench,

@@ -19,12 +19,13 @@ class SpecKindChoice(str, Enum):
     formation = "formation"
     experiment = "experiment"
     sweep = "sweep"
+    tune = "tune"
 
 
 @spec_app.command("schema")
 def schema(
     ctx: typer.Context,
-    kind: Annotated[SpecKindChoice, typer.Argument(metavar="KIND", help="scenario, formation, experiment or sweep.")],
+    kind: Annotated[SpecKindChoice, typer.Argument(metavar="KIND", help="scenario, formation, experiment, sweep or tune.")],
     json_output: JsonOption = False,
 ) -> None:
     """Print the JSON Schema of a spec kind (save it and point your editor's YAML support at it)."""

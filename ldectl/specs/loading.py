@@ -30,9 +30,10 @@ from ldectl.specs.limits import MAX_SPEC_NODES
 from ldectl.specs.obstacles import MOTION_KINDS
 from ldectl.specs.scenario import FixedScenarioSpec, RandomScenarioSpec, scenario_adapter
 from ldectl.specs.sweep import SweepSpec
+from ldectl.specs.tune import TuneSpec
 
-SpecKind = Literal["scenario", "formation", "experiment", "sweep"]
-SPEC_KINDS: tuple[SpecKind, ...] = ("scenario", "formation", "experiment", "sweep")
+SpecKind = Literal["scenario", "formation", "experiment", "sweep", "tune"]
+SPEC_KINDS: tuple[SpecKind, ...] = ("scenario", "formation", "experiment", "sweep", "tune")
 LIBRARY = ("scenarios", "formations")
 SCENARIO_KINDS = ("fixed", "random")
 MAX_SPEC_BYTES = 4 * 1024 * 1024  # a spec file is a few hundred bytes; refuse what cannot be one
@@ -209,6 +210,8 @@ def detect_kind(data: Any, where: str) -> SpecKind:
     if isinstance(kind, str) and kind in SCENARIO_KINDS:
         return "scenario"
     keys = {k for k in data if isinstance(k, str)}
+    if "space" in keys:
+        return "tune"
     if keys & _EXPERIMENT_ONLY:
         return "experiment"
     if keys & _FORMATION_ONLY:
@@ -351,6 +354,8 @@ def build(data: Any, kind: SpecKind, where: str) -> BaseModel:
             return scenario_adapter.validate_python(data)
         if kind == "sweep":
             return SweepSpec.model_validate(data)
+        if kind == "tune":
+            return TuneSpec.model_validate(data)
         return ExperimentSpec.model_validate(data)
     except ValidationError as exc:
         raise validation_error(exc, where, data) from None

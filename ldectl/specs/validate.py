@@ -21,6 +21,7 @@ from ldectl.specs.experiment import ExperimentSpec
 from ldectl.specs.loading import SpecKind, build, detect_kind, read_yaml
 from ldectl.specs.resolve import inline_specs
 from ldectl.specs.sweep import SweepSpec
+from ldectl.specs.tune import TuneSpec, check_tune_space
 
 YAML_SUFFIXES = (".yaml", ".yml")
 
@@ -50,6 +51,8 @@ def validate_file(path: Path) -> FileCheck:
             inline_specs(spec, base_dir=path.parent, where=str(path))
         elif isinstance(spec, SweepSpec):
             expand(spec, path.parent, str(path))
+        elif isinstance(spec, TuneSpec):
+            check_tune_space(spec, path)
     except SpecError as exc:
         return FileCheck(str(path), kind, False, exc.line(), exc)
     return FileCheck(str(path), kind, True)

@@ -52,7 +52,7 @@ logger = logging.getLogger(__name__)
 REGISTRY_FORMAT_MAJOR = 1
 FORMAT_TEXT = f"ldectl-registry {REGISTRY_FORMAT_MAJOR}"
 MANIFEST_SCHEMA_VERSION = 1
-RUN_STATUSES = ("created", "running", "interrupted", "finished", "failed")
+RUN_STATUSES = ("created", "running", "interrupted", "finished", "failed", "pruned")
 
 __all__ = ["LABEL_RE", "RUN_ID_RE", "RUN_KEY_RE", "RUN_STATUSES", "Registry", "Run", "new_run_id", "validate_label"]
 _FORMAT_RE = re.compile(r"^ldectl-registry (\d+)(?:\.\d+)?\Z")
@@ -64,7 +64,7 @@ MAX_RUN_SPEC_BYTES = 4 * 2**20  # as for any spec file (ours)
 # What a registry folder may hold before it has a FORMAT file (the repo ships
 # registry/README.md); anything else means the user pointed at the wrong folder.
 _REGISTRY_ENTRIES = frozenset(
-    {"FORMAT", "runs", "README.md", ".gitignore", ".gitkeep", "index.sqlite"}
+    {"FORMAT", "runs", "README.md", ".gitignore", ".gitkeep", "index.sqlite", "tune"}
     | {f"index.sqlite{s}" for s in ("-wal", "-shm", "-journal")}
 )
 _IMMUTABLE_KEYS = frozenset({"schema_version", "run_id", "created_at", "run_key", "spec_hash"})

@@ -76,6 +76,8 @@ def train(
     device: str | None = None,
     observer: TrainObserver | None = None,
     should_stop: Callable[[], bool] | None = None,
+    on_eval: Callable[[int, float], bool] | None = None,
+    on_start: Callable[[str], None] | None = None,
 ) -> TrainResult:
     """Train ``spec`` into a new run of ``registry``, or continue run ``resume`` exactly where its last
     checkpoint left it (or, with ``checkpoint="step_N"``, where that older checkpoint left it).
@@ -89,6 +91,8 @@ def train(
     ``training.keep_replay``; resuming it later refills an empty buffer, which
     the manifest's ``resume_notes``, the result's ``warnings`` and a logged
     warning say.
+    ``on_eval(frames, score)`` is called after each held-out evaluation; when it returns True the run
+    stops, checkpointed, as ``pruned``. ``on_start(run_id)`` is called once the run exists, before any training.
 
     Raises:
         RunBusyError: another process is training the run (nothing is changed).
@@ -121,12 +125,21 @@ def train(
             lock.release()
             raise
     with lock:
-        return _train_locked(run, trainer, observer=observer, should_stop=should_stop)
+        return _train_locked(run, trainer, observer=observer, should_stop=should_stop, on_eval=on_eval, on_start=on_start)
 
 
 def _train_locked(
-    run: Run, trainer: TrainingLoop, *, observer: TrainObserver | None, should_stop: Callable[[], bool] | None
+    run: Run,
+    trainer: TrainingLoop,
+    *,
+    observer: TrainObserver | None,
+    should_stop: Callable[[], bool] | None,
+    on_eval: Callable[[int, float], bool] | None = None,
+    on_start: Callable[[str], None] | None = None,
 ) -> TrainResult:
+    trainer.on_eval = on_eval
+    if on_start is not None:
+        on_start(run.id)
     notes = [note for note in trainer.notes if not trainer.budget_spent()]  # nothing to tell if nothing is trained
     for note in notes:
         logger.warning("%s", note["message"])
