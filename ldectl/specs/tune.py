@@ -214,19 +214,6 @@ def _has(model: type[BaseModel], path: str) -> bool:
     return True
 
 
-def set_dotted(data: dict[str, Any], path: str, value: Any) -> None:
-    """Put ``value`` at dotted ``path`` of plain nested ``data`` (sections are created as needed)."""
-    parts = path.split(".")
-    node = data
-    for part in parts[:-1]:
-        child = node.get(part)
-        if not isinstance(child, dict):
-            child = {}
-            node[part] = child
-        node = child
-    node[parts[-1]] = value
-
-
 def check_tune_space(spec: TuneSpec, path: Any = None) -> None:
     """Every space field exists for some learner and names only known learners (what `validate` checks).
 
