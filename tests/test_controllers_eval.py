@@ -126,7 +126,7 @@ def test_eval_unknown_controller_exits_5() -> None:
     result = run("eval", "no-such-policy", "--scenario", "s1")
     assert result.exit_code == 5
     assert result.stderr.startswith("Error: run or controller 'no-such-policy' not found: ")
-    assert "apf, straight" in result.stderr  # the message names the controllers there are
+    assert "apf, cbf, orca, straight" in result.stderr  # the message names the controllers there are
 
 
 def test_eval_table_and_saved_trajectories(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -99,12 +99,12 @@ def test_actions_of_the_wrong_shape_are_refused() -> None:
 def test_spawn_grid_plus_bounded_seeded_jitter() -> None:
     spawn = SpawnSpec()
     grid = spawn.grid(9)
-    starts = spawn_positions(spawn, 9, torch.arange(50))
+    starts = spawn_positions(grid, spawn.jitter, torch.arange(50))
     offset = starts - grid
     assert np.abs(offset[..., :2]).max() <= spawn.jitter
     assert np.abs(offset[..., :2]).max() > 0.9 * spawn.jitter  # the jitter is used
     assert np.all(offset[..., 2] == 0.0)
-    assert np.array_equal(starts[7], spawn_positions(spawn, 9, torch.tensor([7]))[0])
+    assert np.array_equal(starts[7], spawn_positions(grid, spawn.jitter, torch.tensor([7]))[0])
     w = World(load_scenario("s1"), load_formation("diamond-9"), 3, dtype=F64)
     w.reset([5, 6, 7])
     assert np.allclose(w.positions.numpy(), starts[5:8])
@@ -115,7 +115,7 @@ def test_hungarian_beats_fixed_on_total_squared_distance() -> None:
     formation = TriangleFormation(kind="triangle", rows=4)
     scenario = load_scenario("s1")
     slots = np.asarray(scenario.goal) + formation.slot_offsets()
-    start = spawn_positions(scenario.spawn, 10, torch.arange(20))
+    start = spawn_positions(scenario.spawn.grid(10), scenario.spawn.jitter, torch.arange(20))
     hung = assign_slots(start, slots, "hungarian", planar=False)
     fixed = assign_slots(start, slots, "fixed", planar=False)
     cost = lambda s: ((start - s) ** 2).sum(axis=(1, 2))  # noqa: E731

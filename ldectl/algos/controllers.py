@@ -1,54 +1,31 @@
-"""Classical, non-learning controllers: ``straight`` and ``apf`` (SPEC §12).
+"""Classical, non-learning controllers (SPEC §12) and the dict that names them.
 
-A controller is a policy like any trained one: a callable on a batched
-``Observation`` that returns velocity commands ``(B, N, action_dims)`` in m/s.
-It reads the same scaled features a network sees, so it is built from the
-scenario whose scales undo that scaling (relative positions × position_scale,
-velocities × velocity_scale). ``CONTROLLERS`` maps the names used on the
-command line to constructors ``scenario -> controller``.
+``straight`` and ``apf`` live here; ``cbf`` (:mod:`ldectl.algos.cbf`) and
+``orca`` (:mod:`ldectl.algos.orca`) in their own modules. A controller is a
+policy like any trained one: a callable on a batched ``Observation`` that
+returns velocity commands ``(B, N, action_dims)`` in m/s, built from the
+scenario whose scales undo the observation's scaling and whose
+``controllers`` section holds its parameters (see ``docs/controllers.md``).
+``CONTROLLERS`` maps the names used on the command line to constructors
+``scenario -> controller``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 
+from ldectl.algos.cbf import CbfController
+from ldectl.algos.control_base import EPS as _EPS
+from ldectl.algos.control_base import ScenarioScales, arrive
+from ldectl.algos.control_base import norm as _norm
+from ldectl.algos.control_base import to_slot as _to_slot
+from ldectl.algos.orca import OrcaController
 from ldectl.sim.types import Observation
+from ldectl.specs.controllers import ApfSpec
 
-_EPS = 1e-6
-
-
-@dataclass(frozen=True)
-class ScenarioScales:
-    """The scenario numbers a controller needs to read observations and command drones."""
-
-    position_scale: float
-    velocity_scale: float
-    v_max: float
-    dt: float
-    action_dims: int
-    body_radius: float
-    safe_distance: float
-    collision_distance: float
-
-    @classmethod
-    def from_scenario(cls, scenario) -> ScenarioScales:  # type: ignore[no-untyped-def]
-        return cls(
-            position_scale=scenario.observation.position_scale,
-            velocity_scale=scenario.observation.velocity_scale,
-            v_max=scenario.drone.v_max,
-            dt=scenario.episode.dt,
-            action_dims=scenario.drone.action_dims,
-            body_radius=scenario.drone.body_radius,
-            safe_distance=scenario.drone.safe_distance,
-            collision_distance=scenario.drone.collision_distance,
-        )
-
-
-def _norm(v: torch.Tensor) -> torch.Tensor:
-    return v.norm(dim=-1, keepdim=True)
+__all__ = ["CONTROLLERS", "ApfController", "CbfController", "OrcaController", "ScenarioScales", "StraightController"]
 
 
 def _limit_speed(v: torch.Tensor, v_max: float) -> torch.Tensor:
@@ -56,23 +33,11 @@ def _limit_speed(v: torch.Tensor, v_max: float) -> torch.Tensor:
     return v * (v_max / _norm(v).clamp_min(v_max))
 
 
-def _arrive(to_slot: torch.Tensor, scales: ScenarioScales) -> torch.Tensor:
-    """Velocity toward the slot at min(v_max, dist/dt): full speed, then land on it in one step."""
-    dist = _norm(to_slot)
-    speed = torch.minimum(dist / scales.dt, torch.full_like(dist, scales.v_max))
-    return to_slot / dist.clamp_min(_EPS) * speed
-
-
-def _to_slot(obs: Observation, scales: ScenarioScales) -> torch.Tensor:
-    """Vector from each drone to its slot in metres ``(B, N, 3)``; planar worlds ignore z."""
-    to_slot = obs.self_features[..., 3:6] * scales.position_scale
-    if scales.action_dims == 2:
-        to_slot = torch.cat([to_slot[..., :2], torch.zeros_like(to_slot[..., 2:])], dim=-1)
-    return to_slot
-
-
 class StraightController:
-    """Straight to the slot at full speed, no avoidance (SPEC §12): the floor for time and energy."""
+    """Straight to the slot at full speed, no avoidance (SPEC §12): the floor for time and energy.
+
+    Under second-order dynamics it brakes in time to stop on the slot (see :func:`~ldectl.algos.control_base.arrive`).
+    """
 
     name = "straight"
 
@@ -80,24 +45,8 @@ class StraightController:
         self.scales = ScenarioScales.from_scenario(scenario)
 
     def __call__(self, obs: Observation) -> torch.Tensor:
-        velocity = _arrive(_to_slot(obs, self.scales), self.scales)
+        velocity = arrive(_to_slot(obs, self.scales), obs.self_features[..., 0:3] * self.scales.velocity_scale, self.scales)
         return velocity[..., : self.scales.action_dims]
-
-
-@dataclass(frozen=True)
-class ApfGains:
-    """Shape of the potential field; the defaults were tuned on s1–s9 and random scenarios."""
-
-    obstacle_influence: float = 6.0
-    """Surface distance (m) below which an obstacle repels and deflects."""
-    obstacle_gain: float = 0.5
-    """Repulsive speed (in units of v_max) at half the influence distance."""
-    tangential_gain: float = 1.0
-    """Sideways speed (in units of v_max) that steers around an obstacle in the way."""
-    neighbour_gain: float = 1.0
-    """Repulsive speed (in units of v_max) of a neighbour at the collision distance."""
-    lookahead_s: float = 1.0
-    """An approaching obstacle is treated as being where it will be this many seconds later."""
 
 
 class ApfController:
@@ -115,19 +64,22 @@ class ApfController:
     - neighbours closer than d_safe: a push apart growing to ``neighbour_gain``·v_max
       at the collision distance.
 
-    The sum is clipped to v_max.
+    The sum is clipped to v_max. Its numbers are ``controllers.apf`` of the
+    scenario (:class:`~ldectl.specs.controllers.ApfSpec`); under second-order
+    dynamics only the attraction brakes for the slot: the field itself has no
+    notion of stopping distance, which is what the harder scenarios expose.
     """
 
     name = "apf"
 
-    def __init__(self, scenario, gains: ApfGains | None = None) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, scenario, gains: ApfSpec | None = None) -> None:  # type: ignore[no-untyped-def]
         self.scales = ScenarioScales.from_scenario(scenario)
-        self.gains = gains or ApfGains()
+        self.gains = gains or scenario.controllers.apf
 
     def __call__(self, obs: Observation) -> torch.Tensor:
         s = self.scales
         to_slot = _to_slot(obs, s)
-        velocity = _arrive(to_slot, s)
+        velocity = arrive(to_slot, obs.self_features[..., 0:3] * s.velocity_scale, s)
         velocity = velocity + self._obstacle_push(obs, to_slot)
         velocity = velocity + self._neighbour_push(obs)
         return _limit_speed(velocity, s.v_max)[..., : s.action_dims]
@@ -199,5 +151,7 @@ ControllerFactory = Callable[..., Callable[[Observation], torch.Tensor]]
 CONTROLLERS: dict[str, ControllerFactory] = {
     "straight": StraightController,
     "apf": ApfController,
+    "cbf": CbfController,
+    "orca": OrcaController,
 }
 """Controller name (as on the command line) → constructor ``(scenario) -> policy``."""

@@ -351,15 +351,17 @@ def _copied(tensors: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 # ---------------------------------------------------------------------- building
 
 
-def build_encoder(spec: MaddpgFamilySpec, observation: ObservationSpec) -> nn.Module:
-    """The encoder the spec's algorithm uses: GAT for LDE-/GAT-MADDPG, the flat MLP for MADDPG."""
+def build_encoder(spec: MaddpgFamilySpec, observation: ObservationSpec, drone: DroneSpec) -> nn.Module:
+    """The encoder the spec's algorithm uses: GAT for LDE-/GAT-MADDPG, the flat MLP for MADDPG; it reads the
+    own velocity where ``drone``'s dynamics make it state (see ``own_velocity``)."""
+    own_velocity = spec.reads_own_velocity(drone)
     if isinstance(spec, LdeMaddpgSpec):
         return GATEncoder(
-            spec.embed_dim, layers=spec.gat_layers, heads=spec.gat_heads, own_velocity=spec.own_velocity,
+            spec.embed_dim, layers=spec.gat_layers, heads=spec.gat_heads, own_velocity=own_velocity,
             fine_gain=spec.slot_fine_gain,
         )
     return MLPEncoder(
-        spec.embed_dim, observation.max_neighbours, observation.max_obstacles, own_velocity=spec.own_velocity,
+        spec.embed_dim, observation.max_neighbours, observation.max_obstacles, own_velocity=own_velocity,
         fine_gain=spec.slot_fine_gain,
     )
 
@@ -369,7 +371,7 @@ def build_policy(
 ) -> Policy:
     """A fresh policy of the spec's shape; load :meth:`MaddpgFamily.policy_state` into it to evaluate."""
     actor = Actor(spec.embed_dim, spec.actor_hidden, ActionSpace.from_drone(drone))
-    return Policy(build_encoder(spec, observation), actor).to(device)
+    return Policy(build_encoder(spec, observation, drone), actor).to(device)
 
 
 def build_maddpg_family(
@@ -395,7 +397,7 @@ def build_maddpg_family(
         if seed is not None:
             torch.manual_seed(seed)
         policy = build_policy(spec, drone, observation)
-        critic_encoder = None if spec.shared_encoder else build_encoder(spec, observation)
+        critic_encoder = None if spec.shared_encoder else build_encoder(spec, observation, drone)
         dims, scale, hidden = drone.action_dims, drone.v_max, spec.critic_hidden
         lookahead = Lookahead(
             parts=tuple(spec.critic_lookahead), dt=dt, position_scale=observation.position_scale,

@@ -75,7 +75,7 @@ def plot_scenario(spec: BaseModel, out: Path, title: str, formation: BaseModel |
     """
     plt = _pyplot()
     formation = formation if formation is not None else _default_formation()
-    spawn = spec.spawn.grid(formation.n_slots)
+    spawn = spec.spawn_points(formation.slot_offsets())
     slots = np.asarray(spec.goal) + formation.slot_offsets()
     low, high = np.asarray(spec.airspace.low), np.asarray(spec.airspace.high)
     with plt.rc_context(RC_PARAMS):

@@ -1,8 +1,10 @@
 """The batched world: B environments of N drones, stepped together on one device.
 
 :class:`World` owns the state tensors (leading dimension B) and the step:
-limit the commanded velocities, integrate the drones (v ← a, p ← p + dt·v),
-move the obstacles, measure the new state once, and derive the observation,
+limit the commanded velocities, integrate the drones (the paper's v ← a,
+p ← p + dt·v, or the options of :mod:`ldectl.sim.dynamics`: second-order
+dynamics, command latency), move the obstacles, measure the new state once,
+and derive the observation (imperfect under :mod:`ldectl.sim.sensing`),
 the reward terms, the episode ends and the metric accumulators from that one
 measurement. There is no Python loop over drones, obstacles or environments
 in the step; resets run on the CPU (spawn jitter, slot assignment, random
@@ -25,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ldectl.sim.dynamics import CommandDelay, DoubleIntegrator
 from ldectl.sim.energy import PowerModel
 from ldectl.sim.hashing import check_seeds
 from ldectl.sim.metrics import EpisodeRecorder
@@ -32,6 +35,7 @@ from ldectl.sim.motion import ObstacleField, ObstacleLayout
 from ldectl.sim.observe import Geometry, Measurer, ObservationBuilder, SensingConfig, planes
 from ldectl.sim.random_scenarios import MAX_TRIES, random_obstacles
 from ldectl.sim.reward import RewardConfig, global_shares, reward_terms
+from ldectl.sim.sensing import ObservationDelay, SensingNoise
 from ldectl.sim.spawn import assign_slots, spawn_positions
 from ldectl.sim.types import Observation
 from ldectl.specs.checks import check_pair
@@ -104,6 +108,12 @@ class World:
         self._v_max, self._v_min, self._box = drone.v_max, drone.v_min, drone.action_space == "box"
         self._layout_tries = layout_tries
         self._nominal_slots = np.asarray(scenario.goal, dtype=np.float64) + formation.slot_offsets()
+        self._spawn_points = scenario.spawn_points(formation.slot_offsets())
+        # beyond the paper's first-order model (each None when the scenario does not ask for it)
+        self._integrator = DoubleIntegrator(drone, self._dt) if drone.dynamics == "double_integrator" else None
+        self._command_delay = None
+        if drone.command_latency_steps > 0:
+            self._command_delay = CommandDelay(drone.command_latency_steps, b, n, drone.action_dims, **f)
 
         # obstacles
         if isinstance(scenario, RandomScenarioSpec):
@@ -137,11 +147,14 @@ class World:
         )
         self._low_planes, self._high_planes = low.reshape(3, 1, 1), high.reshape(3, 1, 1)
         if isinstance(scenario, RandomScenarioSpec):
-            self._radius_offset = scenario.generator.radius
+            self._radius_offset = scenario.generator.largest_radius
         else:
             self._radius_offset = max((ob.radius for ob in scenario.obstacles), default=0.0)
         self._measurer = Measurer(b, n, m, self._sensing, self._radius_offset, device=self._device, dtype=dtype)
         self._builder = ObservationBuilder(self._measurer, device=self._device, dtype=dtype)
+        noise = SensingNoise(obs_spec, self._inv_extent)
+        self._noise = noise if noise.active else None
+        self._observation_delay = ObservationDelay(obs_spec.latency_steps) if obs_spec.latency_steps > 0 else None
         self._reward_cfg = RewardConfig.from_spec(scenario.reward, drone)
         self._length_scale = scenario.reward.length_scale
         self._arrival_radius = scenario.reward.arrival_radius
@@ -192,7 +205,7 @@ class World:
 
     def _reset_ids(self, ids_cpu: torch.Tensor, seeds: torch.Tensor) -> None:
         k, n, sc = ids_cpu.numel(), self._n, self.scenario
-        start = spawn_positions(sc.spawn, n, seeds)
+        start = spawn_positions(self._spawn_points, sc.spawn.jitter, seeds)
         slots = assign_slots(start, self._nominal_slots, sc.slot_assignment, self._planar)
         if self._planar:
             start[..., 2] = slots[..., 2]
@@ -231,6 +244,10 @@ class World:
         self._metrics.reset(ids, (surface <= self._sensing.sense_radius).permute(2, 1, 0), self._obstacle_radius_t)
         self._ready[ids_cpu] = True
         self._all_ready = bool(self._ready.all())
+        if self._command_delay is not None:
+            self._command_delay.clear(ids)
+        if self._observation_delay is not None:
+            self._observation_delay.fill(ids, self._sensed(self._observe(self._measure())))
 
     # ------------------------------------------------------------------ step
     def _limit(self, actions: torch.Tensor) -> torch.Tensor:
@@ -248,11 +265,17 @@ class World:
         if not self._all_ready:
             raise RuntimeError("step() before reset(): call reset(seeds) first")
         a = self._limit(actions.to(device=self._device, dtype=self._dtype))
-        if self._planar:
+        if self._command_delay is not None:
+            a = self._command_delay.push(a)
+        step_velocity = self._vel  # the velocity the metrics see: displacement / dt
+        if self._integrator is not None:
+            step_velocity = self._integrator.advance(self._pos, self._vel, a)
+        elif self._planar:
             self._vel[..., :2] = a
+            self._pos.add_(self._vel, alpha=self._dt)
         else:
             self._vel.copy_(a)
-        self._pos.add_(self._vel, alpha=self._dt)
+            self._pos.add_(self._vel, alpha=self._dt)
         self._step += 1
         self._time.copy_(self._step).mul_(self._dt)
         if self._obstacles_move:
@@ -261,7 +284,9 @@ class World:
             self._builder.obstacles_changed()
 
         geo = self._measure()
-        obs = self._observe(geo)
+        obs = self._sensed(self._observe(geo))
+        if self._observation_delay is not None:
+            obs = self._observation_delay.push(obs)
         q = geo.position
         # flags as 0/1 floats (see ldectl.sim.observe)
         below = torch.lt(q, self._low_planes, out=self._outside_low)
@@ -289,7 +314,7 @@ class World:
         dtype = self._dtype
         self._metrics.update(
             live=live, live_f=live.to(dtype), step_f=self._step.to(dtype), time=self._time,
-            velocity=planes(self._vel), geo=geo, at_slot=at_slot, outside=outside, team_reward=team,
+            velocity=planes(step_velocity), geo=geo, at_slot=at_slot, outside=outside, team_reward=team,
         )
         self._finished |= ended
         terms = dict(zip(REWARD_TERMS, terms_t.permute(0, 2, 1).contiguous().unbind(0), strict=True))  # each (B, N)
@@ -311,9 +336,17 @@ class World:
             ob.radius,
         )
 
+    def _sensed(self, obs: Observation) -> Observation:
+        """``obs`` as the drones sense it now: with the scenario's sensing noise (none by default)."""
+        if self._noise is None:
+            return obs
+        return self._noise(obs, self._seeds, self._step)
+
     def observe(self) -> Observation:
-        """The observation of the current state."""
-        return self._observe(self._measure())
+        """The observation the drones have of the current state (of an earlier one under sensing latency)."""
+        if self._observation_delay is not None:
+            return self._observation_delay.current()
+        return self._sensed(self._observe(self._measure()))
 
     # ------------------------------------------------------------------ metrics
     def finished_metrics(self, mask: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -29,7 +29,7 @@ def check_pair(scenario: ScenarioSpec, formation: FormationSpec, where: str = "e
             f"slot {k} at {np.round(slots[k], 2).tolist()} lies outside the airspace; the formation does not fit "
             f"around goal {list(scenario.goal)}: shrink spacing or move the goal",
         )
-    spawn = scenario.spawn.grid(formation.n_slots)
+    spawn = scenario.spawn_points(offsets)
     if not scenario.airspace.contains(spawn).all():
         raise SpecError(where, "spawn", f"the spawn grid for {formation.n_slots} drones leaves the airspace; move spawn.origin")
     if isinstance(scenario, FixedScenarioSpec):

@@ -13,7 +13,7 @@ from pydantic import Field, model_validator
 
 from ldectl.specs.base import SpecModel, VersionedSpec
 from ldectl.specs.formation import FormationSpec
-from ldectl.specs.scenario import ScenarioSpec
+from ldectl.specs.scenario import DroneSpec, ScenarioSpec
 
 
 class ShapingSpec(SpecModel):
@@ -58,9 +58,13 @@ class _OffPolicySpec(SpecModel):
     critic_hidden: list[int] = Field(default_factory=lambda: [256, 128], min_length=1, description="Critic MLP widths (ours).")
     embed_dim: int = Field(default=64, ge=1, description="Embedding size d_z (ours).")
     max_grad_norm: float | None = Field(default=10.0, gt=0.0, description="Gradient norm clip; null disables it (ours).")
-    own_velocity: bool = Field(
-        default=False,
-        description="Let the encoder read the drone's own velocity, which under first-order dynamics is its last command (ours).",
+    own_velocity: bool | None = Field(
+        default=None,
+        description=(
+            "Let the encoder read the drone's own velocity. Null (the default) reads it exactly when it is state: under "
+            "`double_integrator` dynamics or a command latency; under first-order dynamics it is only the last command "
+            "and stays hidden (ours)."
+        ),
     )
     slot_fine_gain: float = Field(
         default=10.0,
@@ -100,6 +104,10 @@ class _OffPolicySpec(SpecModel):
         default=True,
         description="One encoder feeds actor and critics, trained by the critic loss (ours; false: separate encoders).",
     )
+
+    def reads_own_velocity(self, drone: DroneSpec) -> bool:
+        """Whether the encoder reads the own velocity for drones of ``drone``'s dynamics."""
+        return drone.velocity_is_state if self.own_velocity is None else self.own_velocity
 
     @model_validator(mode="after")
     def _lookahead_once(self) -> _OffPolicySpec:

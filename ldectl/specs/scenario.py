@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import Field, TypeAdapter, model_validator
 
 from ldectl.specs.base import FieldError, SpecModel, Vec3, VersionedSpec
+from ldectl.specs.controllers import ControllersSpec
 from ldectl.specs.obstacles import MOTION_KINDS, ObstacleSpec
 
 REWARD_TERMS = ("global", "collision", "obstacle", "boundary", "arrival")
@@ -61,12 +62,65 @@ class DroneSpec(SpecModel):
     action_dims: Literal[2, 3] = Field(
         default=3, description="3: full 3-D velocity; 2: planar, each drone held at its slot altitude (ours)."
     )
+    dynamics: Literal["first_order", "double_integrator"] = Field(
+        default="first_order",
+        description=(
+            "`first_order`: the velocity becomes the (limited) command at once, p ← p + dt·v (paper); "
+            "`double_integrator`: the drone accelerates toward the command, at most `a_max`, with the velocity lag "
+            "`velocity_lag`, and p ← p + dt·(v + v′)/2, exact for the step's constant acceleration (ours)."
+        ),
+    )
+    a_max: float | None = Field(
+        default=None,
+        gt=0.0,
+        description="Acceleration limit of `double_integrator` dynamics, m/s²; null: none (ours).",
+    )
+    velocity_lag: float = Field(
+        default=0.0,
+        ge=0.0,
+        description=(
+            "Time constant τ of `double_integrator` dynamics, seconds: each step the velocity moves dt/max(τ, dt) of the "
+            "way to the command (before `a_max`); 0 moves it all the way (ours)."
+        ),
+    )
+    command_latency_steps: int = Field(
+        default=0,
+        ge=0,
+        le=100,
+        description="Actuation latency: a command takes effect this many steps after it is given; until then the drone "
+        "flies the earlier ones (zero after a reset) (ours).",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> DroneSpec:
         if self.v_min > self.v_max:
             raise FieldError("v_min", f"v_min {self.v_min} exceeds v_max {self.v_max}")
+        if self.dynamics == "first_order":
+            if self.a_max is not None:
+                raise FieldError("a_max", "an acceleration limit needs `dynamics: double_integrator`; set it or drop a_max")
+            if self.velocity_lag > 0.0:
+                raise FieldError(
+                    "velocity_lag", "a velocity lag needs `dynamics: double_integrator`; set it or drop velocity_lag"
+                )
         return self
+
+    @property
+    def velocity_is_state(self) -> bool:
+        """Whether a drone's own velocity tells it more than its last command: under second-order dynamics or a
+        command latency it is state a policy needs to see."""
+        return self.dynamics != "first_order" or self.command_latency_steps > 0
+
+    def step_blend(self, dt: float) -> float:
+        """λ = dt / max(τ, dt): the fraction of the way to the command the velocity moves in one step."""
+        return dt / max(self.velocity_lag, dt)
+
+    def braking_deceleration(self, dt: float) -> float:
+        """Deceleration a drone can always brake at, m/s² (inf under first-order dynamics or without `a_max`):
+        min(a_max, λ·v_max/dt), commanding full speed backwards through the velocity lag."""
+        if self.dynamics == "first_order":
+            return math.inf
+        lag_limit = self.step_blend(dt) * self.v_max / dt if self.velocity_lag > dt else math.inf
+        return min(self.a_max if self.a_max is not None else math.inf, lag_limit)
 
 
 class ObservationSpec(SpecModel):
@@ -76,6 +130,27 @@ class ObservationSpec(SpecModel):
     max_obstacles: int = Field(default=4, ge=0, le=64, description="M_max: nearest obstacles observed (ours).")
     position_scale: float = Field(default=10.0, gt=0.0, description="Relative positions are divided by this (r_sense, ours).")
     velocity_scale: float = Field(default=10.0, gt=0.0, description="Velocities are divided by this (v_max, ours).")
+    position_noise: float = Field(
+        default=0.0,
+        ge=0.0,
+        description=(
+            "Std of Gaussian sensing noise on positions, metres: one error per drone on its own position (shifting its "
+            "slot, goal and airspace features together) and one per sensed neighbour or obstacle on its relative "
+            "position; drawn afresh each step from the episode seed (ours)."
+        ),
+    )
+    velocity_noise: float = Field(
+        default=0.0,
+        ge=0.0,
+        description="Std of Gaussian sensing noise on the own, neighbour and obstacle velocities, m/s (ours).",
+    )
+    latency_steps: int = Field(
+        default=0,
+        ge=0,
+        le=100,
+        description="Sensing latency: each observation shows the world this many steps ago (the spawn state until "
+        "then) (ours).",
+    )
 
 
 class SpawnSpec(SpecModel):
@@ -89,6 +164,13 @@ class SpawnSpec(SpecModel):
     spacing: float = Field(default=3.0, gt=0.0, description="Grid spacing, metres (ours).")
     jitter: float = Field(
         default=0.5, ge=0.0, description="Seeded uniform jitter per axis (x, y), at most this many metres (ours)."
+    )
+    layout: Literal["grid", "formation"] = Field(
+        default="grid",
+        description=(
+            "`grid`: the compact grid next to the start point (ours); `formation`: drone i starts on slot i of the "
+            "formation around the goal (then `origin`, `margin`, `altitude` and `spacing` are unused; fixed scenarios only)."
+        ),
     )
 
     def grid(self, n: int) -> np.ndarray:
@@ -216,11 +298,34 @@ class _WorldFields(VersionedSpec):
     observation: ObservationSpec = Field(default_factory=ObservationSpec, description="Observation sizes and scales.")
     spawn: SpawnSpec = Field(default_factory=SpawnSpec, description="Start grid.")
     goal: Vec3 = Field(default=(60.0, 60.0, 120.0), description="Formation centre p_goal, metres (ours: the paper gives none).")
-    slot_assignment: Literal["hungarian", "fixed"] = Field(
-        default="hungarian", description="`hungarian`: min total squared distance (ours); `fixed`: drone i → slot i (paper)."
+    slot_assignment: Literal["hungarian", "fixed", "opposite"] = Field(
+        default="hungarian",
+        description=(
+            "`hungarian`: min total squared distance (ours); `fixed`: drone i → slot i (paper); `opposite`: with "
+            "`spawn.layout: formation`, drone i flies to the slot across the formation centre from its start (the "
+            "matching of each slot to its point reflection; ours)."
+        ),
     )
     reward: RewardSpec = Field(default_factory=RewardSpec, description="Reward terms, weights and constants.")
     energy: EnergySpec = Field(default_factory=EnergySpec, description="Energy model for the energy metric.")
+    controllers: ControllersSpec = Field(
+        default_factory=ControllersSpec,
+        description="Parameters of the classical controllers and the CBF shield flown in this scenario.",
+    )
+
+    @model_validator(mode="after")
+    def _opposite_needs_formation_spawn(self) -> _WorldFields:
+        if self.slot_assignment == "opposite" and self.spawn.layout != "formation":
+            raise FieldError(
+                "slot_assignment", "`opposite` sends drones across the formation they start on: set spawn.layout: formation"
+            )
+        return self
+
+    def spawn_points(self, slot_offsets: np.ndarray) -> np.ndarray:
+        """Start points ``(N, 3)`` before jitter: the spawn grid, or the formation's slots around the goal."""
+        if self.spawn.layout == "formation":
+            return np.asarray(self.goal, dtype=np.float64) + slot_offsets
+        return self.spawn.grid(len(slot_offsets))
 
     @model_validator(mode="after")
     def _goal_inside(self) -> _WorldFields:
@@ -264,7 +369,11 @@ class RandomObstaclesSpec(SpecModel):
 
     count_min: int = Field(default=1, ge=0, le=64, description="Fewest obstacles per scenario.")
     count_max: int = Field(default=4, ge=0, le=64, description="Most obstacles per scenario.")
-    radius: float = Field(default=5.0, gt=0.0, description="Obstacle radius, metres.")
+    radius: float = Field(default=5.0, gt=0.0, description="Obstacle radius, metres (the smallest, with `radius_max`).")
+    radius_max: float | None = Field(
+        default=None, gt=0.0, description="Largest obstacle radius, metres: radii are drawn uniformly from [radius, radius_max]; "
+        "null: every obstacle has `radius` (ours)."
+    )
     corridor_start: float = Field(default=0.25, ge=0.0, le=1.0, description="Nearest fraction of the spawn→goal segment used.")
     corridor_end: float = Field(default=0.75, ge=0.0, le=1.0, description="Farthest fraction of the spawn→goal segment used.")
     lateral_max: float = Field(default=10.0, ge=0.0, description="Largest offset from the segment, metres.")
@@ -285,10 +394,16 @@ class RandomObstaclesSpec(SpecModel):
             (self.corridor_start, self.corridor_end, "corridor_start"),
             (self.speed_min, self.speed_max, "speed_min"),
             (self.amplitude_min, self.amplitude_max, "amplitude_min"),
+            (self.radius, self.largest_radius, "radius"),
         ):
             if lo > hi:
                 raise FieldError(what, f"minimum {lo} exceeds maximum {hi}")
         return self
+
+    @property
+    def largest_radius(self) -> float:
+        """The largest radius the generator draws, metres."""
+        return self.radius if self.radius_max is None else self.radius_max
 
 
 class RandomScenarioSpec(_WorldFields):
@@ -296,6 +411,12 @@ class RandomScenarioSpec(_WorldFields):
 
     kind: Literal["random"] = Field(description="Scenario kind.")
     generator: RandomObstaclesSpec = Field(default_factory=RandomObstaclesSpec, description="Generator parameters.")
+
+    @model_validator(mode="after")
+    def _grid_spawn(self) -> RandomScenarioSpec:
+        if self.spawn.layout != "grid":
+            raise FieldError(("spawn", "layout"), "random scenarios draw their corridor from the spawn grid: use layout: grid")
+        return self
 
 
 def _scenario_kind(v: object) -> str:
