@@ -22,7 +22,8 @@ def compare_command(
     ctx: typer.Context,
     entries: Annotated[
         list[str],
-        typer.Argument(metavar="ENTRY", help="Run ids, run labels or controller names (straight, apf).", show_default=False),
+        typer.Argument(metavar="ENTRY", help="Run ids, run labels or controller names (straight, apf, cbf, orca); "
+                       "append +cbf to fly one under the CBF shield (RUN+cbf).", show_default=False),
     ],
     scenario: Annotated[
         str | None,
@@ -33,7 +34,9 @@ def compare_command(
         ),
     ] = None,
     random: Annotated[
-        int | None, typer.Option("--random", min=1, help="N random scenarios instead of --scenario.", show_default=False)
+        int | None,
+        typer.Option("--random", min=1, help="N random scenarios: of `random`, or of the random scenario --scenario names.",
+                     show_default=False),
     ] = None,
     formation: Annotated[
         str | None,

@@ -1,4 +1,4 @@
-"""`ldectl eval NAME`: fly a controller (later also a trained run) over a seeded episode set."""
+"""`ldectl eval NAME`: fly a controller or a trained run, optionally under a safety shield, over a seeded episode set."""
 
 from __future__ import annotations
 
@@ -15,15 +15,17 @@ DeviceOption = Annotated[str, typer.Option("--device", help="Where the world run
 
 def eval_command(
     ctx: typer.Context,
-    name: Annotated[str, typer.Argument(metavar="RUN_ID|CONTROLLER", help="A run id or a controller (straight, apf).")],
+    name: Annotated[
+        str, typer.Argument(metavar="RUN_ID|CONTROLLER", help="A run id or label, or a controller (straight, apf, cbf, orca).")
+    ],
     scenario: Annotated[
         str | None,
         typer.Option("--scenario", help="Scenario name or YAML path [default: s7, as train].", show_default=False),
     ] = None,
     random: Annotated[
         int | None,
-        typer.Option("--random", min=1, help="Fly N seeded random scenarios (N episodes) instead of --scenario.",
-                     show_default=False),
+        typer.Option("--random", min=1, help="Fly N seeded random scenarios (N episodes): of the `random` scenario, or "
+                     "of the random scenario --scenario names (e.g. random-dense).", show_default=False),
     ] = None,
     formation: Annotated[
         str | None,
@@ -45,6 +47,11 @@ def eval_command(
     checkpoint: Annotated[
         str, typer.Option("--checkpoint", help="Which checkpoint of a run to fly: best or last.")
     ] = "best",
+    shield: Annotated[
+        str | None,
+        typer.Option("--shield", help="Fly the policy through a safety filter: cbf (the control-barrier-function shield).",
+                     show_default=False),
+    ] = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -56,7 +63,7 @@ def eval_command(
         result = evaluate_named(
             name, scenario=scenario, random=random, formation=formation, episodes=episodes, seed=seed,
             device=device, save_trajectories=save_trajectories, progress=progress,
-            registry=registry, checkpoint=checkpoint, record=True,
+            registry=registry, checkpoint=checkpoint, record=True, shield=shield,
         )
     payload = result.to_json()
     if json_output:

@@ -22,7 +22,7 @@ def list_scenarios(ctx: typer.Context, json_output: JsonOption = False) -> None:
     if json_output:
         emit_json({"scenarios": rows})
         return
-    state(ctx).out.print(table(rows, ("name", "kind", "obstacles", "dynamic", "description")))
+    state(ctx).out.print(table(rows, ("name", "kind", "obstacles", "dynamic", "physics", "description")))
 
 
 @scenarios_app.command("show")

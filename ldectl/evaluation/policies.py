@@ -5,7 +5,8 @@ classical controllers of ``algos.controllers``, or a run of the registry (an
 id or label), whose checkpoint holds the trained policy and the spec that
 rebuilds it (:func:`load_policy`). ``evaluate_named`` settles the command line's options (``--scenario`` versus
 ``--random``, defaults taken from the experiment spec, so ``eval`` flies what
-``train`` trains on) and calls :func:`~ldectl.evaluation.runner.evaluate`.
+``train`` trains on), wraps the policy in a safety shield (``--shield cbf``)
+and calls :func:`~ldectl.evaluation.runner.evaluate`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import torch
 from pydantic import BaseModel
 from torch import nn
 
+from ldectl.algos.cbf import SHIELDS
 from ldectl.algos.controllers import CONTROLLERS
 from ldectl.algos.registry import build_algorithm_policy
 from ldectl.errors import CheckpointError, RunNotFoundError, SpecError, UsageError
@@ -50,6 +52,26 @@ class ResolvedPolicy:
 def controller_names() -> list[str]:
     """Names of the classical controllers, sorted."""
     return sorted(CONTROLLERS)
+
+
+def shield_names() -> list[str]:
+    """Names of the safety shields (``--shield``, ``RUN+cbf``), sorted."""
+    return sorted(SHIELDS)
+
+
+def shielded(resolved: ResolvedPolicy, shield: str | None, scenario: BaseModel) -> ResolvedPolicy:
+    """``resolved`` flown under the shield named ``shield`` (built for ``scenario``), or as it is for None.
+
+    Raises:
+        UsageError: an unknown shield name.
+    """
+    if shield is None:
+        return resolved
+    if shield not in SHIELDS:
+        raise UsageError(f"unknown shield {shield!r}", "--shield", f"use one of: {', '.join(shield_names())}")
+    label = f"{resolved.label}+{shield}"
+    return ResolvedPolicy(policy=SHIELDS[shield](resolved.policy, scenario, name=label), label=label,
+                          run_id=resolved.run_id, run=resolved.run, experiment=resolved.experiment)
 
 
 def resolve_policy(
@@ -91,23 +113,29 @@ def evaluate_named(
     registry: Path | str | None = None,
     checkpoint: str = "best",
     record: bool = False,
+    shield: str | None = None,
 ) -> EvalResult:
     """``ldectl eval NAME``: resolve the options, the scenario and the policy, then evaluate.
 
-    ``random=N`` flies the shipped ``random`` scenario for N episodes (one seeded
-    layout per episode) and excludes ``scenario``; without either, the
-    experiment's default scenario is flown (for a run: the run's own scenario
-    and formation). With ``record``, a run's per-episode records are stored
-    under the run (``evals/<eval_id>.h5``) and listed in its manifest.
+    ``random=N`` flies N episodes of a random scenario (one seeded layout per
+    episode): the shipped ``random`` one, or the random scenario ``scenario``
+    names (a fixed one is refused); without either, the experiment's default
+    scenario is flown (for a run: the run's own scenario and formation).
+    ``shield`` (``cbf``) flies the policy through that safety filter. With
+    ``record``, a run's per-episode records are stored under the run
+    (``evals/<eval_id>.h5``) and listed in its manifest.
 
     Raises:
-        UsageError: ``scenario`` and ``random`` together, or ``random`` and a
-            different ``episodes``.
+        UsageError: a fixed ``scenario`` with ``random``, ``random`` and a
+            different ``episodes``, or an unknown shield.
         RunNotFoundError: unknown policy name.
         SpecError: bad scenario, formation, device or counts.
     """
-    if scenario is not None and random is not None:
-        raise UsageError("--scenario and --random exclude each other", "eval", "give one of them")
+    if shield is not None and shield not in SHIELDS:
+        raise UsageError(f"unknown shield {shield!r}", "--shield", f"use one of: {', '.join(shield_names())}")
+    if scenario is not None and random is not None and getattr(load_scenario(scenario), "kind", None) != "random":
+        raise UsageError(f"--scenario {scenario} is a fixed scenario and --random draws random layouts", "eval",
+                         "give one of them, or with --random a random scenario such as random-dense")
     trained = None
     if name not in CONTROLLERS:
         trained = resolve_policy(name, None, device=device, registry=registry, checkpoint=checkpoint)
@@ -118,11 +146,12 @@ def evaluate_named(
             raise UsageError(
                 f"--random {random} with --episodes {episodes}", "eval", "--random N already sets N episodes; drop --episodes"
             )
-        scenario_ref, episodes = RANDOM_SCENARIO, random
+        scenario_ref, episodes = scenario or RANDOM_SCENARIO, random
     else:
         scenario_ref = scenario or (trained.experiment.scenario if trained else DEFAULT_SCENARIO)
         episodes = DEFAULT_EPISODES if episodes is None else episodes
-    resolved = trained or resolve_policy(name, load_scenario(scenario_ref), device=device)
+    scenario_spec = load_scenario(scenario_ref)
+    resolved = shielded(trained or resolve_policy(name, scenario_spec, device=device), shield, scenario_spec)
     result = evaluate(
         resolved.policy,
         scenario_ref,
@@ -136,7 +165,7 @@ def evaluate_named(
         progress=progress,
     )
     if record and resolved.run is not None:
-        record_run_eval(resolved.run, result, random=random is not None, checkpoint=checkpoint)
+        record_run_eval(resolved.run, result, random=random is not None, checkpoint=checkpoint, shield=shield)
     return result
 
 

@@ -18,12 +18,14 @@ def metric_means(metrics: dict[str, dict[str, Any]]) -> dict[str, float | None]:
     return out
 
 
-def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: str) -> str:
-    """Store an evaluation's per-episode records under ``run`` and list them in its manifest; returns the eval id."""
+def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: str, shield: str | None = None) -> str:
+    """Store an evaluation's per-episode records under ``run`` and list them in its manifest (with the shield
+    it flew under, if any); returns the eval id."""
     eval_id, path = run.new_eval_path()
     write_eval_records(path, result)
     run.record_eval(eval_id, path, {
         "scenario": result.scenario, "formation": result.formation, "episodes": result.episodes, "seed": result.seed,
         "random": random, "checkpoint": checkpoint, "summary": metric_means(result.metrics),
+        **({"shield": shield} if shield else {}),
     })
     return eval_id

@@ -10,7 +10,8 @@ is silent): its place along the segment (uniform fraction), its lateral offset
 over ``motion_kinds``), speed (uniform in [speed_min, speed_max]), a direction
 uniform on the unit sphere (linear velocity, harmonic axis), an amplitude or
 circle radius (uniform), a phase (uniform in [0, 2π)), a circle plane (xy, xz
-or yz) and turning sense; ω = speed / amplitude.
+or yz), turning sense and, with ``radius_max``, the radius (uniform in
+[radius, radius_max]); ω = speed / amplitude.
 
 A candidate is rejected and redrawn (at most ``max_tries`` times, then that
 obstacle is dropped) when its centre or its position at t = 0 leaves the
@@ -74,10 +75,10 @@ def random_obstacles(spec: RandomScenarioSpec, seed: int, num_agents: int, max_t
     spawn_gap = spec.drone.body_radius + spec.spawn.jitter
     placed: list[tuple[np.ndarray, float]] = []  # (position at t = 0, radius)
     out: list[ObstacleSpec] = []
-    r = gen.radius
     for _ in range(count):
         for _ in range(max_tries):
             u = draws.draw(_DRAWS_PER_TRY)
+            r = gen.radius if gen.radius_max is None else gen.radius + u[11] * (gen.radius_max - gen.radius)
             frac = gen.corridor_start + u[0] * (gen.corridor_end - gen.corridor_start)
             lateral, angle = gen.lateral_max * math.sqrt(u[1]), 2.0 * math.pi * u[2]
             centre = start + frac * segment + lateral * (math.cos(angle) * e1 + math.sin(angle) * e2)

@@ -85,8 +85,26 @@ def _finite(value: float) -> float | None:
 # --- scenarios ----------------------------------------------------------------
 
 
+def physics_label(spec: BaseModel) -> str:
+    """The drone physics in a few words: ``first-order``, or ``a_max 5 m/s²`` and the other options in force."""
+    drone, observation = spec.drone, spec.observation
+    parts = ["first-order" if drone.dynamics == "first_order" else "second-order"]
+    if drone.a_max is not None:
+        parts = [f"a_max {drone.a_max:g} m/s²"]
+    if drone.velocity_lag > 0:
+        parts.append(f"lag {drone.velocity_lag:g} s")
+    if drone.command_latency_steps:
+        parts.append(f"command latency {drone.command_latency_steps}")
+    if observation.latency_steps:
+        parts.append(f"sensing latency {observation.latency_steps}")
+    if observation.position_noise or observation.velocity_noise:
+        parts.append(f"noise {observation.position_noise:g} m, {observation.velocity_noise:g} m/s")
+    return ", ".join(parts)
+
+
 def scenario_rows() -> list[dict[str, Any]]:
-    """One row per shipped scenario: name, kind, obstacle count (a range for random), dynamic, description."""
+    """One row per shipped scenario: name, kind, obstacle count (a range for random), dynamic, physics,
+    description."""
     rows = []
     for name in shipped_names("scenarios"):
         spec = load_scenario(str(library_dir("scenarios") / f"{name}.yaml"))
@@ -96,6 +114,7 @@ def scenario_rows() -> list[dict[str, Any]]:
                 "kind": spec.kind,
                 "obstacles": obstacle_count(spec),
                 "dynamic": is_dynamic(spec),
+                "physics": physics_label(spec),
                 "description": spec.description,
             }
         )

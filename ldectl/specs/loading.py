@@ -47,7 +47,44 @@ def shipped_names(which: str) -> list[str]:
 
 
 def read_yaml(path: Path) -> Any:
-    """Parse a YAML file with the safe loader; errors name the file, line and column."""
+    """Parse a YAML file with the safe loader; errors name the file, line and column.
+
+    A scenario file that starts from another (``extends: NAME`` or a path,
+    relative to the file's folder first) gets that scenario's fields,
+    overridden by its own: mappings merge key by key, lists and values replace.
+    """
+    return _extend(_read_yaml(path), path, ())
+
+
+EXTENDS = "extends"
+
+
+def _extend(data: Any, path: Path, chain: tuple[Path, ...]) -> Any:
+    """``data`` of ``path`` with its ``extends`` base merged under it (bases may extend further)."""
+    if not isinstance(data, dict) or EXTENDS not in data:
+        return data
+    data = dict(data)
+    ref = data.pop(EXTENDS)
+    if not isinstance(ref, str) or not ref:
+        raise SpecError(str(path), EXTENDS, "give the shipped name or the path of the scenario this one starts from")
+    base_path = resolve_path(ref, "scenarios", path.parent)
+    seen = (*chain, path.resolve())
+    if base_path.resolve() in seen:
+        raise SpecError(str(path), EXTENDS, f"scenario {ref!r} extends itself in a loop; break the chain")
+    base = _extend(_read_yaml(base_path), base_path, seen)
+    if not isinstance(base, dict):
+        raise SpecError(str(base_path), "(top level)", "the scenario extended is not a mapping of fields")
+    return _merged(base, data)
+
+
+def _merged(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _read_yaml(path: Path) -> Any:
     try:
         if path.is_dir():
             raise SpecError(f"{path}", "is a folder", "give a YAML file")

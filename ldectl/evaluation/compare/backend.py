@@ -30,7 +30,7 @@ import numpy as np
 import ldectl
 from ldectl.errors import LdectlError, UsageError
 from ldectl.evaluation.compare.entries import Entry
-from ldectl.evaluation.compare.episode_sets import EpisodeSet
+from ldectl.evaluation.compare.episode_sets import RANDOM_SCENARIO, EpisodeSet
 from ldectl.specs.loading import load_formation, load_scenario
 
 logger = logging.getLogger(__name__)
@@ -79,6 +79,7 @@ def find_stored_eval(
     episode_set: EpisodeSet,
     checkpoint: Mapping[str, Any] | None = None,
     identity: Mapping[str, Any] | None = None,
+    shield: str | None = None,
 ) -> Mapping[str, Any] | None:
     """The newest eval of ``run`` on exactly ``episode_set`` and checkpoint, if any.
 
@@ -89,13 +90,16 @@ def find_stored_eval(
     those counts when the pointer's file is older than the eval: pointers only
     ever move to newly written files, so it cannot have moved since.
     ``identity`` holds spec content hashes that must agree where the stored
-    entry has them.
+    entry has them. The stored eval must have flown under the same ``shield``
+    (an eval recorded without one flew none).
     """
     checkpoint = checkpoint or {}
     identity = identity or {}
 
     def matches(meta: Mapping[str, Any]) -> bool:
         if not (episode_set.matches(meta) and meta.get("path")):
+            return False
+        if meta.get("shield") != shield:
             return False
         if any(meta.get(k) not in (None, v) for k, v in identity.items()):
             return False
@@ -124,7 +128,8 @@ def _file_older_than(path: Path, stamp: Any) -> bool:
 def evaluate_entry(entry: Entry, episode_set: EpisodeSet, backend: Backend) -> EntryResult:
     """Per-episode records of one entry: a stored eval when one matches, else a fresh (stored) one."""
     if entry.run is not None:
-        meta = find_stored_eval(entry.run, episode_set, backend.checkpoint_key(entry.run), backend.identity(episode_set))
+        meta = find_stored_eval(entry.run, episode_set, backend.checkpoint_key(entry.run), backend.identity(episode_set),
+                                entry.shield)
         if meta is not None:
             try:
                 records = backend.load(entry.run, meta)
@@ -177,6 +182,11 @@ class RunnerBackend:
 
         return tuple(controller_names())
 
+    def shield_names(self) -> Sequence[str]:
+        from ldectl.evaluation.policies import shield_names
+
+        return tuple(shield_names())
+
     def checkpoint_key(self, run: Any) -> dict[str, Any]:
         """Which checkpoint an evaluation of ``run`` flies now: the pointer and the file it names."""
         path = run.resolve_checkpoint(self.checkpoint)
@@ -196,11 +206,12 @@ class RunnerBackend:
         from ldectl.evaluation.policies import evaluate_named
 
         name = entry.run.id if entry.run is not None else entry.policy
-        where: dict[str, Any] = {"random": episode_set.episodes} if episode_set.random else {
-            "scenario": episode_set.scenario_source, "episodes": episode_set.episodes}
+        where: dict[str, Any] = {"random": episode_set.episodes} if episode_set.random else {"episodes": episode_set.episodes}
+        if not episode_set.random or episode_set.scenario != RANDOM_SCENARIO:
+            where["scenario"] = episode_set.scenario_source
         registry = None if entry.run is None else entry.run.registry.root
         result = evaluate_named(name, **where, formation=episode_set.formation_source, seed=episode_set.seed, device=self.device,
-                                registry=registry, checkpoint=self.checkpoint)
+                                registry=registry, checkpoint=self.checkpoint, shield=entry.shield)
         return metric_records(result.records), str(result.policy), result
 
     def store(self, entry: Entry, episode_set: EpisodeSet, result: Any) -> str:
@@ -212,6 +223,7 @@ class RunnerBackend:
             **episode_set.describe(),
             **self.identity(episode_set),
             **self.checkpoint_key(entry.run),
+            **({"shield": entry.shield} if entry.shield else {}),
             "policy": result.policy,
             "energy_model": result.energy_model,
             "summary": {k: v.get("mean") for k, v in result.metrics.items()},

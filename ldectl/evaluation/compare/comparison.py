@@ -42,7 +42,8 @@ def compare(
     like any entry and listed among the entries (appended if not given there).
     """
     backend = backend or RunnerBackend(registry)
-    entries, baseline_entry = resolve_with_baseline(refs, baseline, registry, set(backend.controller_names()))
+    entries, baseline_entry = resolve_with_baseline(refs, baseline, registry, set(backend.controller_names()),
+                                                    _shield_names(backend))
     return _compare_resolved(entries, baseline_entry, episode_set, backend, n_boot, progress)
 
 
@@ -61,7 +62,8 @@ def compare_scenarios(
 ) -> dict[str, Any]:
     """One comparison per scenario (``--scenario all-paper``): ``{"scenarios": {name: payload}, ...}``."""
     backend = backend or RunnerBackend(registry)
-    entries, baseline_entry = resolve_with_baseline(refs, baseline, registry, set(backend.controller_names()))
+    entries, baseline_entry = resolve_with_baseline(refs, baseline, registry, set(backend.controller_names()),
+                                                    _shield_names(backend))
     sweep = ScenarioSweep(tuple(scenarios), formation, episodes, seed)
     return _compare_sweep(entries, baseline_entry, sweep, backend, n_boot, progress)
 
@@ -80,7 +82,7 @@ def run_compare(
     backend = backend or RunnerBackend(registry)
     request.check_flags()
     entries, baseline_entry = resolve_with_baseline(request.refs, request.baseline, registry,
-                                                    set(backend.controller_names()))
+                                                    set(backend.controller_names()), _shield_names(backend))
     target = episodes_for(request, entries)
     if isinstance(target, ScenarioSweep):
         return _compare_sweep(entries, baseline_entry, target, backend, n_boot, progress)
@@ -104,12 +106,16 @@ def _compare_resolved(
 
     payload: dict[str, Any] = {**episode_set.describe(), "entries": [entry_payload(r, n_boot) for r in results]}
 
-    by_run = {r.entry.run_id: r for r in results if r.entry.run is not None}
-    groups = group_by_seed([r.entry.run for r in results if r.entry.run is not None])
-    group_labels = unique_labels([f"{by_run[g[0].id].entry.algo} ({len(g)} seeds)" for g in groups])
+    # seed groups, separately for each shield (a run and the same run shielded are different policies)
+    grouped: list[tuple[str, list[EntryResult]]] = []
+    for shield in dict.fromkeys(r.entry.shield for r in results if r.entry.run is not None):
+        by_run = {r.entry.run_id: r for r in results if r.entry.run is not None and r.entry.shield == shield}
+        for group in group_by_seed([r.entry.run for r in by_run.values()]):
+            first = by_run[group[0].id].entry
+            grouped.append((f"{first.algo}{first.suffix} ({len(group)} seeds)", [by_run[run.id] for run in group]))
+    group_labels = unique_labels([label for label, _ in grouped])
     payload["groups"] = [
-        group_payload(label, [by_run[run.id] for run in group], n_boot)
-        for label, group in zip(group_labels, groups, strict=True)
+        group_payload(label, members, n_boot) for label, (_, members) in zip(group_labels, grouped, strict=True)
     ]
 
     if baseline_entry is not None:
@@ -117,6 +123,12 @@ def _compare_resolved(
         payload["baseline"] = base.entry.ref
         payload["paired"] = {r.entry.ref: paired_metrics(r.records, base.records, n_boot) for r in results if r is not base}
     return payload
+
+
+def _shield_names(backend: Backend) -> set[str]:
+    """The shields the backend can fly entries under (none for a backend that knows of no shields)."""
+    names = getattr(backend, "shield_names", None)
+    return set(names()) if callable(names) else set()
 
 
 def _check_same_episodes(results: Sequence[EntryResult], episode_set: EpisodeSet) -> None:

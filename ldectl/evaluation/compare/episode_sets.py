@@ -6,8 +6,10 @@ every entry and paired statistics are valid. :func:`episodes_for` turns what
 ``ldectl compare`` was asked (a :class:`CompareRequest`) into that set,
 filling in what was left out: the scenario and formation the runs share
 (else the experiment defaults) and 100 episodes. ``--random N`` is one set of
-N random scenarios, one episode each; ``--scenario all-paper`` is a
-:class:`ScenarioSweep`, one set per scenario of the paper's comparison.
+N random scenarios, one episode each (drawn from the shipped ``random``
+scenario, or from the random scenario ``--scenario`` names);
+``--scenario all-paper`` is a :class:`ScenarioSweep`, one set per scenario
+of the paper's comparison.
 """
 
 from __future__ import annotations
@@ -16,14 +18,16 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from ldectl.errors import UsageError
+from ldectl.errors import SpecError, UsageError
 from ldectl.evaluation.compare.entries import Entry
-from ldectl.specs.loading import shipped_names, spec_label
+from ldectl.specs.loading import load_scenario, shipped_names, spec_label
 
 PAPER_SCENARIOS: tuple[str, ...] = tuple(f"s{i}" for i in range(1, 9))
 """The eight scenarios of the paper's collision-rate comparison (``--scenario all-paper``)."""
 
 ALL_PAPER = "all-paper"
+RANDOM_SCENARIO = "random"
+"""The shipped random scenario ``--random N`` flies unless ``--scenario`` names another random one."""
 
 
 @dataclass(frozen=True)
@@ -111,9 +115,13 @@ class CompareRequest:
     baseline: str | None = None
 
     def check_flags(self) -> None:
-        """Reject flags that exclude each other, before any entry is resolved."""
-        if self.random is not None and self.scenario is not None:
-            raise UsageError("--random and --scenario both given", "--random", "pass one of them")
+        """Reject flags that exclude each other, before any entry is resolved: ``--random`` takes a
+        ``--scenario`` only when it names a random scenario (whose generator the N episodes draw from)."""
+        if self.random is not None and self.scenario is not None and not is_random_scenario(self.scenario):
+            raise UsageError(
+                f"--random and --scenario {self.scenario} (a fixed scenario) both given", "--random",
+                "pass one of them, or with --random a random scenario such as random-dense",
+            )
 
 
 def episodes_for(request: CompareRequest, entries: Sequence[Entry]) -> EpisodeSet | ScenarioSweep:
@@ -136,12 +144,23 @@ def episodes_for(request: CompareRequest, entries: Sequence[Entry]) -> EpisodeSe
                 "--episodes",
                 "leave --episodes out with --random",
             )
-        return EpisodeSet.named("random", formation, request.random, request.seed, random=True)
+        return EpisodeSet.named(request.scenario or RANDOM_SCENARIO, formation, request.random, request.seed, random=True)
     episodes = request.episodes or DEFAULT_EPISODES
     scenario = request.scenario or _common(entries, "scenario", "--scenario", DEFAULT_SCENARIO)
     if scenario == ALL_PAPER:
         return ScenarioSweep(PAPER_SCENARIOS, formation, episodes, request.seed)
     return EpisodeSet.named(scenario, formation, episodes, request.seed)
+
+
+def is_random_scenario(ref: str) -> bool:
+    """Whether ``ref`` (a shipped name or a YAML path) is a scenario of kind ``random``; a reference that does
+    not load counts as random here, so its own loading error is the one reported."""
+    if ref == ALL_PAPER:
+        return False
+    try:
+        return getattr(load_scenario(ref), "kind", None) == "random"
+    except SpecError:
+        return True
 
 
 def _common(entries: Sequence[Entry], key: str, flag: str, fallback: str) -> str:

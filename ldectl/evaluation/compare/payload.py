@@ -79,6 +79,7 @@ def entry_payload(result: EntryResult, n_boot: int) -> dict[str, Any]:
         "policy": result.policy_name,
         "run_id": entry.run_id,
         "algo": entry.algo,
+        "shield": entry.shield,
         "seed": None if entry.run is None else entry.run.manifest.get("seed"),
         "eval_id": result.eval_id,
         "reused": result.reused,
@@ -107,6 +108,7 @@ def group_payload(label: str, members: Sequence[EntryResult], n_boot: int) -> di
     return {
         "label": label,
         "algo": first.algo,
+        "shield": first.shield,
         "members": [m.entry.ref for m in members],
         "run_ids": [m.entry.run_id for m in members],
         "seeds": [m.entry.run.manifest.get("seed") for m in members],

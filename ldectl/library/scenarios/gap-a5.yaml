@@ -1,0 +1,5 @@
+spec_version: 1
+extends: gap
+name: gap-a5
+description: "gap with an acceleration limit: double-integrator drones that accelerate at most 5 m/s^2, so braking from 10 m/s takes the whole 10 m sensing radius."
+drone: {dynamics: double_integrator, a_max: 5.0}
