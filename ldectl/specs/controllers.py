@@ -83,7 +83,7 @@ class CbfSpec(SpecModel):
         gt=0.0,
         le=1.0,
         description="Share of each drone pair's barrier a drone enforces itself: 0.5 reciprocal (every drone runs the "
-        "filter), 1 treats neighbours as keeping their velocity (ours).",
+        "filter); 1 avoids neighbours as if they held still (first order) or kept their velocity (second order) (ours).",
     )
     stop_within_sensing: bool = Field(
         default=True,
