@@ -132,7 +132,7 @@ def test_formations_show_refuses_a_scenario_file() -> None:
 def test_scenarios_list_json() -> None:
     rows = {row["name"]: row for row in invoke_json("scenarios", "list")["scenarios"]}
     assert {f"s{k}" for k in range(1, 10)} | {"random"} <= set(rows)
-    assert all(set(row) == {"name", "kind", "obstacles", "dynamic", "description"} for row in rows.values())
+    assert all(set(row) == {"name", "kind", "obstacles", "dynamic", "physics", "description"} for row in rows.values())
     assert rows["random"]["obstacles"] == "1-4" and rows["random"]["dynamic"] is True
     assert [rows[f"s{k}"]["obstacles"] for k in range(1, 10)] == [1, 2, 3, 4, 1, 3, 3, 3, 3]
     assert [rows[f"s{k}"]["dynamic"] for k in range(1, 10)] == [False] * 4 + [True] * 5

@@ -109,7 +109,8 @@ class OrcaSpec(SpecModel):
         default=0.3, ge=0.0, description="Added to an obstacle's radius plus the body radius, metres (ours)."
     )
     responsibility: float = Field(
-        default=0.5, gt=0.0, le=1.0, description="Share of the avoidance a drone takes toward a neighbour: 0.5 in ORCA (ours)."
+        default=0.5, gt=0.0, le=1.0,
+        description="Share of the avoidance a drone takes toward a neighbour: 0.5, reciprocal, as in ORCA (van den Berg et al.)."
     )
     solver: SolverSpec = Field(default_factory=SolverSpec, description="The batched linear-program solver.")
 
