@@ -155,3 +155,25 @@ def test_learners_read_their_own_velocity_where_it_is_state() -> None:
         assert first.encoder.own_velocity is False and second.encoder.own_velocity is True
     forced = LdeMaddpgSpec(own_velocity=False)
     assert build_algorithm_policy(forced, DroneSpec(dynamics="double_integrator"), observation).encoder.own_velocity is False
+
+
+def test_training_and_the_shield_under_second_order_dynamics_noise_and_latency(tmp_path: Path) -> None:
+    from ldectl.training.run import train
+
+    scenario = tmp_path / "swap-hard.yaml"
+    scenario.write_text(SHORT_SWAP.replace("extends: swap", "extends: swap-a5") + (
+        "observation: {position_noise: 0.1, velocity_noise: 0.1, latency_steps: 1}\n"
+        "drone: {command_latency_steps: 1}\n"))
+    registry = Registry(tmp_path / "reg")
+    spec = ExperimentSpec(
+        scenario=str(scenario), formation="line-5", seed=0, name="hard-step", budget=BudgetSpec(steps=4), device="cpu",
+        training=TrainingSpec(num_envs=2, warmup_steps=100, eval_every=1000, eval_episodes=1, checkpoint_every=1000),
+        algorithm=LdeMaddpgSpec(batch_size=8, buffer_size=100),
+    )
+    assert train(spec, registry=registry).status == "finished"
+    loaded = load_scenario(str(scenario))
+    assert loaded.drone.a_max == 5.0 and loaded.drone.command_latency_steps == 1  # merged over swap-a5's drone
+    out = payload("eval", "hard-step", "--scenario", str(scenario), "--formation", "line-5", "--episodes", "2",
+                  "--device", "cpu", "--registry", str(registry.root), "--shield", "cbf")
+    assert out["policy"] == "hard-step+cbf"
+    assert out["metrics"]["drone_collision_rate"]["mean"] == 0.0

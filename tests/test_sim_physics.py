@@ -273,3 +273,36 @@ def test_generator_radius_range() -> None:
     assert min(radii) >= 2.0 and max(radii) <= 4.0 and max(radii) - min(radii) > 1.0
     fixed = load_scenario("random")
     assert {ob.radius for seed in range(5) for ob in random_obstacles(fixed, seed, 9)} == {5.0}
+
+
+# --------------------------------------------------------------------------- exact replay
+def test_the_world_tape_rebuilds_every_physics_option_exactly() -> None:
+    from ldectl.training.world_tape import WorldTape
+
+    scenario = load_scenario("dense-a5").model_copy(update={
+        "observation": ObservationSpec(max_obstacles=8, position_noise=0.3, velocity_noise=0.1, latency_steps=2),
+        "drone": DroneSpec(dynamics="double_integrator", a_max=5.0, velocity_lag=0.2, command_latency_steps=1),
+    })
+    formation = LineFormation(kind="line", count=3)
+    world = World(scenario, formation, 3, dtype=F64)
+    tape = WorldTape(world)
+    world.reset([4, 5, 6])
+    generator = torch.Generator().manual_seed(0)
+    for step in range(12):
+        if step == 7:  # one slot restarts mid-way, as in training
+            done = torch.tensor([False, True, False])
+            world.reset_at(done, [9])
+            tape.restart(done)
+        actions = torch.rand(3, 3, 3, generator=generator, dtype=F64) * 8.0 - 4.0
+        tape.record(actions)
+        world.step(actions)
+        tape.advance()
+    expected = world.observe()
+    rebuilt = World(scenario, formation, 3, dtype=F64)
+    copy = WorldTape(rebuilt)
+    state = {key: value.clone() for key, value in tape.state_tensors().items()}
+    state["world/seeds"] = world.seeds
+    obs = copy.restore(state)
+    assert copy.matches(state)
+    torch.testing.assert_close(obs.self_features, expected.self_features)
+    torch.testing.assert_close(obs.obstacles, expected.obstacles)
