@@ -19,23 +19,21 @@ keeps every drone able to brake in time. Obstacles get the whole bound:
     n·v′ ≥ n·v_k − c_max.
 
 A pair of drones splits theirs: drone i takes the share ρ =
-``neighbour_responsibility`` of the pair's bound around the velocity the pair
-keeps when nobody acts. Under first-order dynamics nothing is kept (a drone
-can stop at once), so the split is around hovering, as in the decentralised
-barrier certificates of Wang, Ames and Egerstedt (2017):
+``neighbour_responsibility`` of the pair's bound on its own approach speed,
+split around hovering as in the decentralised barrier certificates of Wang,
+Ames and Egerstedt (2017):
 
-    n·u_i ≥ −ρ·c_max,
+    n·u_i ≥ −ρ·c_max   (under second-order dynamics: n·v′_i, with c_max of deceleration a/ρ),
 
-and hovering always meets every barrier of a drone that is outside its
-margins: the filter is always feasible, and two filtered drones never close
-faster than their pair allows. Under second-order dynamics velocities persist,
-so the split is around the pair's current velocities (c_max with deceleration a/ρ):
+so with ρ = ½ and both drones filtered the two halves add up to the pair's
+barrier whatever either drone does. Under first-order dynamics hovering
+meets every barrier of a drone that is outside its margins, so the filter is
+always feasible; under second-order dynamics braking lowers the approach
+speed toward every neighbour at once, which keeps crowds feasible far more
+often than a split around the pair's current velocities does (ours: that
+split let most of a 25-drone swap collide under a_max = 5 m/s²).
 
-    n·v′_i ≥ n·((1 − ρ)·v_i + ρ·v_j) − ρ·c_max,
-
-where a crowd can make the barriers infeasible (then the solver minimises the
-worst violation). With ρ = ½ and both drones filtered the two halves add up
-to the pair's barrier. The QP (all drones of all environments at once) is solved by
+The QP (all drones of all environments at once) is solved by
 :func:`~ldectl.algos.velocity_qp.solve_velocities`, a primal-dual
 interior-point method with a fixed number of Newton steps
 (``controllers.cbf.solver``); when the barriers cannot all hold it minimises
@@ -88,10 +86,7 @@ class CbfFilter:
         gap = dist - (s.collision_distance + spec.neighbour_margin)
         closing = (n_nb * (sensed.neighbour_velocity - v)).sum(-1)
         limit = closing_speed_limit(gap, closing, s, gamma, s.braking / rho)
-        b_nb = -rho * limit
-        if s.second_order:  # velocities persist: split around the velocity the pair keeps
-            keep = (1.0 - rho) * v + rho * sensed.neighbour_velocity
-            b_nb = b_nb + (n_nb * keep).sum(-1)
+        b_nb = -rho * limit  # the drone's own approach speed takes its share of the pair's bound
 
         # obstacles: n from the centre to the drone
         rel = sensed.obstacle_offset

@@ -82,8 +82,8 @@ class CbfSpec(SpecModel):
         default=0.5,
         gt=0.0,
         le=1.0,
-        description="Share of each drone pair's barrier a drone enforces itself: 0.5 reciprocal (every drone runs the "
-        "filter); 1 avoids neighbours as if they held still (first order) or kept their velocity (second order) (ours).",
+        description="Share of each drone pair's bound on closing speed a drone's own approach speed may take: 0.5 "
+        "reciprocal (every drone runs the filter); 1 avoids neighbours as if they never approached (ours).",
     )
     stop_within_sensing: bool = Field(
         default=True,
