@@ -91,7 +91,11 @@ FormationOption = Annotated[
 RandomOption = Annotated[
     int | None,
     typer.Option(
-        "--random", min=1, help="Fly N seeded random scenarios (one episode each) instead of --scenario.", show_default=False
+        "--random",
+        min=1,
+        help="Fly N seeded random scenarios (one episode each): of the `random` scenario, or of the random scenario "
+        "--scenario names (e.g. random-dense).",
+        show_default=False,
     ),
 ]
 EpisodesOption = Annotated[

@@ -30,7 +30,8 @@ def compare_command(
     ctx: typer.Context,
     entries: Annotated[
         list[str],
-        typer.Argument(metavar="ENTRY", help="Run ids, run labels or controller names (straight, apf).", show_default=False),
+        typer.Argument(metavar="ENTRY", help="Run ids, run labels or controller names (straight, apf, cbf, orca); "
+                       "append +cbf to fly one under the CBF shield (RUN+cbf).", show_default=False),
     ],
     scenario: Annotated[
         str | None,

@@ -1,4 +1,4 @@
-"""`ldectl eval NAME`: fly a controller (later also a trained run) over a seeded episode set."""
+"""`ldectl eval NAME`: fly a controller or a trained run, optionally under a safety shield, over a seeded episode set."""
 
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ from ldectl.specs.defaults import DEFAULT_DEVICE
 
 def eval_command(
     ctx: typer.Context,
-    name: Annotated[str, typer.Argument(metavar="RUN_ID|CONTROLLER", help="A run id or a controller (straight, apf).")],
+    name: Annotated[str, typer.Argument(metavar="RUN_ID|CONTROLLER", help="A run id or label, or a controller (straight, apf, cbf, orca).")],
     scenario: ScenarioOption = None,
     random: RandomOption = None,
     formation: FormationOption = None,
@@ -41,6 +41,11 @@ def eval_command(
     device: DeviceOption = DEFAULT_DEVICE,
     registry: RegistryOption = None,
     checkpoint: StepCheckpointOption = "best",
+    shield: Annotated[
+        str | None,
+        typer.Option("--shield", help="Fly the policy through a safety filter: cbf (the control-barrier-function shield).",
+                     show_default=False),
+    ] = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -52,7 +57,7 @@ def eval_command(
         result = evaluate_named(
             name, scenario=scenario, random=random, formation=formation, episodes=episodes, seed=seed,
             device=device, save_trajectories=save_trajectories, progress=progress,
-            registry=registry, checkpoint=checkpoint, record=True,
+            registry=registry, checkpoint=checkpoint, record=True, shield=shield,
         )
     payload = result.to_json()
     if json_output:

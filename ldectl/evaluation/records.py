@@ -22,8 +22,9 @@ def metric_means(metrics: dict[str, dict[str, Any]]) -> dict[str, float | None]:
     return out
 
 
-def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: str) -> str:
-    """Store an evaluation's per-episode records under ``run`` and list them in its manifest; returns the eval id.
+def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: str, shield: str | None = None) -> str:
+    """Store an evaluation's per-episode records under ``run`` and list them in its manifest (with the shield
+    it flew under, if any); returns the eval id.
 
     The records file appears whole or not at all (see :func:`write_eval_records`); if listing it in the
     manifest fails (a full or read-only disk), the file is removed again, so no unlisted file is left.
@@ -35,6 +36,7 @@ def record_run_eval(run: Run, result: EvalResult, *, random: bool, checkpoint: s
         run.record_eval(eval_id, path, {
             "scenario": result.scenario, "formation": result.formation, "episodes": result.episodes, "seed": result.seed,
             "random": random, "checkpoint": checkpoint, "summary": metric_means(result.metrics),
+            **({"shield": shield} if shield else {}),
         })
     except BaseException:
         path.unlink(missing_ok=True)

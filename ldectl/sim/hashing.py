@@ -30,6 +30,7 @@ _U24 = 1.0 / float(1 << 24)
 STREAM_JITTER = 1
 STREAM_WALK = 2
 STREAM_LAYOUT = 3
+STREAM_SENSING = 4
 
 
 IntLike = TypeVar("IntLike", int, np.ndarray, torch.Tensor)
