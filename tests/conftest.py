@@ -2,8 +2,22 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
+
+from ldectl.sim.threads import THREADS_ENV
+
+
+@pytest.fixture(autouse=True, scope="session")
+def commands_use_one_thread():
+    """Commands run in-process take their thread count from the environment (``--threads`` aside):
+    one thread, as the ``one_thread`` fixture gives library calls, unless the caller set another."""
+    patch = pytest.MonkeyPatch()
+    patch.setenv(THREADS_ENV, os.environ.get(THREADS_ENV, "1"))
+    yield
+    patch.undo()
 
 
 @pytest.fixture(scope="module")

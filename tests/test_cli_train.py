@@ -86,6 +86,8 @@ def test_train_json_lists_the_run_and_writes_an_hdf5_checkpoint(trained):
         assert str(f.attrs["format_version"]).startswith("1.")
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert {"train", "eval"} <= {r["kind"] for r in records}
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["threads"] == 1 and manifest["threads_source"] == "LDECTL_THREADS"  # set in conftest
 
 
 def test_runs_show_and_reindex(trained):

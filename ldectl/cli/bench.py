@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import JsonOption, ThreadsOption, emit_json, errors_to_exit, state
 
 bench_app = typer.Typer(help="Measure simulator and training throughput.", no_args_is_help=True)
 
@@ -23,13 +23,16 @@ def bench_env_command(
     steps: Annotated[int, typer.Option("--steps", min=1, help="Timed steps (after a short warm-up).")] = 200,
     scenario: Annotated[str, typer.Option("--scenario", help="Scenario name or YAML path.")] = "s3",
     device: Annotated[str, typer.Option("--device", help="auto, cpu or cuda.")] = "auto",
+    threads: ThreadsOption = None,
     json_output: JsonOption = False,
 ) -> None:
     """Time full World.step calls (dynamics, obstacles, observation, reward, metrics) with random actions."""
     from ldectl.sim.bench import bench_env
     from ldectl.sim.device import resolve_device
+    from ldectl.sim.threads import apply_threads
 
     with errors_to_exit(ctx):
+        choice = apply_threads(threads)
         figures = bench_env(envs, agents, steps, resolve_device(device), scenario)
     payload = {
         "agent_steps_per_s": figures["agent_steps_per_s"],
@@ -41,14 +44,17 @@ def bench_env_command(
         "scenario": figures["scenario"],
         "step_ms": figures["step_ms"],
         "threads": figures["threads"],
+        "threads_source": choice.source,
+        "cpu_ms_per_step": figures["cpu_ms_per_step"],
     }
     if json_output:
         emit_json(payload)
         return
-    table = Table("envs", "agents", "steps", "device", "ms/step", "env-steps/s", "agent-steps/s",
-                  title=f"World.step on {scenario}")
+    table = Table("envs", "agents", "steps", "device", "threads", "ms/step", "env-steps/s", "agent-steps/s",
+                  title=f"World.step on {scenario}", caption=f"thread count from {payload['threads_source']}")
     table.add_row(
         str(payload["envs"]), str(payload["agents"]), str(payload["steps"]), str(payload["device"]),
+        str(payload["threads"]),
         f"{payload['step_ms']:.3f}", f"{payload['env_steps_per_s']:,.0f}", f"{payload['agent_steps_per_s']:,.0f}",
     )
     state(ctx).out.print(table)

@@ -11,7 +11,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import JsonOption, ThreadsOption, emit_json, errors_to_exit, state
 
 
 def bench_train_command(
@@ -23,15 +23,19 @@ def bench_train_command(
     per_frames: Annotated[int, typer.Option("--per-frames", min=1, help="Frames per --updates updates.")] = 6_000,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed single updates.")] = 10,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu or cuda [default: the spec's].")] = None,
+    threads: ThreadsOption = None,
     json_output: JsonOption = False,
 ) -> None:
     """Time the training loop at the spec's update ratio and at --updates/--per-frames, and one update."""
+    from ldectl.sim.threads import apply_threads
     from ldectl.specs.resolve import TrainOverrides, resolve_experiment
     from ldectl.training.bench import bench_train
 
     with errors_to_exit(ctx):
+        choice = apply_threads(threads)
         spec = resolve_experiment(config, TrainOverrides(algo=algo))
         figures = bench_train(spec, frames=frames, updates=updates, per_frames=per_frames, update_repeats=repeats, device=device)
+        figures["threads_source"] = choice.source
     if json_output:
         emit_json(figures)
         return

@@ -25,6 +25,14 @@ SCHEMA_VERSION = 1
 
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout and nothing else.")]
 QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="No progress output.")]
+ThreadsOption = Annotated[
+    int | None,
+    typer.Option(
+        "--threads", min=1, show_default=False,
+        help="Intra-op threads [default: $LDECTL_THREADS, $OMP_NUM_THREADS, $SLURM_CPUS_PER_TASK, else the CPUs "
+             "this process may use that other processes leave free].",
+    ),
+]
 
 
 @dataclass

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import JsonOption, QuietOption, ThreadsOption, emit_json, errors_to_exit, state
 from ldectl.report import require_matplotlib
 from ldectl.report.bars import plot_compare_bars
 from ldectl.store.registry import Registry
@@ -56,6 +56,7 @@ def compare_command(
     plot: Annotated[Path | None, typer.Option("--plot", help="Write grouped CI bars to this PNG.", show_default=False)] = None,
     checkpoint: Annotated[str, typer.Option("--checkpoint", help="Which checkpoint of each run to fly: best or last.")] = "best",
     device: Annotated[str, typer.Option("--device", help="Where the worlds run: auto, cpu or cuda.")] = "auto",
+    threads: ThreadsOption = None,
     registry: RegistryOption = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
@@ -64,10 +65,12 @@ def compare_command(
     # The comparison library and the tables load scipy.stats: imported when the command runs, not at CLI start-up.
     from ldectl.evaluation.compare import CompareRequest, RunnerBackend, run_compare, validate_metrics
     from ldectl.report.tables import render_compare
+    from ldectl.sim.threads import apply_threads
 
     app_state = state(ctx)
     progress = app_state.err.log if app_state.progress_enabled(json_output, quiet) else None
     with errors_to_exit(ctx):
+        apply_threads(threads)
         metric = validate_metrics(metric)
         if plot is not None:  # fail before the evaluations, not after
             require_matplotlib()

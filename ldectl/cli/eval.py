@@ -8,7 +8,7 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, state
+from ldectl.cli.common import JsonOption, QuietOption, ThreadsOption, emit_json, errors_to_exit, state
 
 DeviceOption = Annotated[str, typer.Option("--device", help="Where the world runs: auto, cpu or cuda.")]
 
@@ -38,6 +38,7 @@ def eval_command(
         typer.Option("--save-trajectories", help="Write every step of every episode to this HDF5 file.", show_default=False),
     ] = None,
     device: DeviceOption = "auto",
+    threads: ThreadsOption = None,
     registry: Annotated[
         Path | None, typer.Option("--registry", help="Registry of trained runs [default: $LDECTL_REGISTRY, else ./registry].",
                                   show_default=False)
@@ -50,9 +51,11 @@ def eval_command(
 ) -> None:
     """Evaluate a policy: SPEC §9 metrics with mean, std and 95% bootstrap CI over the episodes."""
     from ldectl.evaluation.policies import evaluate_named
+    from ldectl.sim.threads import apply_threads
 
     app_state = state(ctx)
     with errors_to_exit(ctx), _progress(app_state.err, app_state.progress_enabled(json_output, quiet)) as progress:
+        apply_threads(threads)
         result = evaluate_named(
             name, scenario=scenario, random=random, formation=formation, episodes=episodes, seed=seed,
             device=device, save_trajectories=save_trajectories, progress=progress,

@@ -15,7 +15,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ldectl.cli.common import JsonOption, QuietOption, emit_json, errors_to_exit, fail, state
+from ldectl.cli.common import JsonOption, QuietOption, ThreadsOption, emit_json, errors_to_exit, fail, state
 from ldectl.cli.exit_codes import ExitCode
 from ldectl.cli.runs import RegistryOption
 
@@ -82,6 +82,7 @@ def train_command(
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Budget in frames (with --resume: the new total).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", min=1, help="Budget in finished episodes.")] = None,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu or cuda.")] = None,
+    threads: ThreadsOption = None,
     registry: RegistryOption = None,
     name: Annotated[str | None, typer.Option("--name", help="Label for the run ([A-Za-z0-9._-], not a path).")] = None,
     preset: Annotated[str | None, typer.Option("--preset", help="Named hyperparameter set: paper (table 2).")] = None,
@@ -91,6 +92,7 @@ def train_command(
 ) -> None:
     """Train a policy; with no arguments, LDE-MADDPG on s7 with diamond-9."""
     from ldectl.errors import UsageError
+    from ldectl.sim.threads import apply_threads
     from ldectl.specs.experiment import BudgetSpec
     from ldectl.specs.resolve import TrainOverrides, resolve_experiment
     from ldectl.store.registry import Registry
@@ -101,6 +103,7 @@ def train_command(
         if steps is not None and episodes is not None:
             raise UsageError("--steps and --episodes both given", "train", "give one budget")
         budget = BudgetSpec(steps=steps) if steps else BudgetSpec(episodes=episodes) if episodes else None
+        thread_choice = apply_threads(threads)
         if resume is not None:
             fixed = {"--config": config, "--scenario": scenario, "--formation": formation, "--algo": algo,
                      "--seed": seed, "--name": name, "--preset": preset}
@@ -117,7 +120,7 @@ def train_command(
         observer = RichProgress(app_state.err) if app_state.progress_enabled(json_output, quiet) else None
         with stop_on_signals() as received:
             result = train(spec, registry=Registry(registry), resume=resume, budget=budget, device=device,
-                           observer=observer, should_stop=lambda: bool(received))
+                           observer=observer, should_stop=lambda: bool(received), threads=thread_choice)
     if json_output:
         emit_json(result.to_json())
     elif not quiet:

@@ -31,6 +31,7 @@ from ldectl.evaluation.runner import EvalResult, evaluate
 from ldectl.sim import World
 from ldectl.sim.device import resolve_device
 from ldectl.sim.hashing import SEED_MAX
+from ldectl.sim.threads import ThreadChoice, ThreadGovernor
 from ldectl.sim.types import Observation
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import to_yaml
@@ -221,14 +222,19 @@ class TrainingLoop:
             best_score=c.best_score,
         )
 
-    def train(self, *, should_stop: Callable[[], bool] | None = None, observer: TrainObserver | None = None) -> str:
+    def train(
+        self, *, should_stop: Callable[[], bool] | None = None, observer: TrainObserver | None = None,
+        threads: ThreadChoice | None = None,
+    ) -> str:
         """Run until the budget is spent (``"finished"``) or ``should_stop()`` (``"interrupted"``).
 
         Either way the state is checkpointed at the end (when a run is attached).
+        An ``auto`` thread choice is re-measured as the loop goes on (:class:`ThreadGovernor`).
         """
         if self._obs is None:
             raise RuntimeError("call begin() or load_state() before train()")
         stop = should_stop or (lambda: False)
+        governor = ThreadGovernor(threads) if threads is not None and threads.is_auto else None
         self._started_at = self.clock()
         if observer is not None:
             observer.start(self.snapshot())
@@ -236,6 +242,8 @@ class TrainingLoop:
             status = "finished"
             while not self.budget_spent():
                 self.iteration()
+                if governor is not None:
+                    governor.tick()
                 if observer is not None:
                     observer.update(self.snapshot())
                 if stop():

@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from ldectl.algos.registry import algorithm_entry
+from ldectl.sim.threads import ThreadChoice, current_choice
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import spec_label, to_yaml
 from ldectl.specs.resolve import inline_specs, spec_from_text
@@ -62,6 +63,7 @@ def train(
     device: str | None = None,
     observer: TrainObserver | None = None,
     should_stop: Callable[[], bool] | None = None,
+    threads: ThreadChoice | None = None,
 ) -> TrainResult:
     """Train ``spec`` into a new run of ``registry``, or continue run ``resume`` exactly where its last
     checkpoint left it.
@@ -69,8 +71,11 @@ def train(
     With ``resume``, ``spec`` must be None (the run's own spec is used) and
     ``budget``, when given, is the new total budget. ``device`` overrides the
     spec's. On ``should_stop()`` the state is checkpointed and the run marked
-    ``interrupted``; on an exception it is marked ``failed``.
+    ``interrupted``; on an exception it is marked ``failed``. ``threads`` is the
+    thread policy's choice (:func:`ldectl.sim.threads.apply_threads`), recorded in
+    the manifest; an ``auto`` choice is re-measured as the run goes on.
     """
+    threads = threads or current_choice()
     if resume is not None:
         if spec is not None:
             raise ValueError("resume continues the run's own spec; pass spec=None")
@@ -88,10 +93,10 @@ def train(
         trainer.begin()
     run.update_manifest(
         status="running", budget=trainer.budget.model_dump(mode="json"), device=str(trainer.device),
-        num_envs=trainer.spec.training.num_envs,
+        num_envs=trainer.spec.training.num_envs, threads=threads.count, threads_source=threads.source,
     )
     try:
-        status = trainer.train(should_stop=should_stop, observer=observer)
+        status = trainer.train(should_stop=should_stop, observer=observer, threads=threads)
     except BaseException:
         try:
             run.update_manifest(status="failed", step=trainer.counters.frames)
