@@ -108,3 +108,14 @@ def test_bench_env_reports_the_count_and_where_it_came_from(monkeypatch):
         assert result.stderr.startswith(f"Error: {THREADS_ENV}='lots': environment: ")
     finally:
         torch.set_num_threads(threads)
+
+
+def test_the_allocator_keeps_freed_memory_once_per_process():
+    import platform
+
+    from ldectl.sim.allocator import keep_freed_memory
+
+    first = keep_freed_memory()
+    assert keep_freed_memory() is first  # applied once, the answer remembered
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert first is True

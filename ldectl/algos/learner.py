@@ -17,7 +17,7 @@ evaluation flies, and its ``state_dict`` is all a checkpoint needs for that.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 @dataclass
 class Batch:
-    """A minibatch of S transitions.
+    """A minibatch of S transitions (a group's batch has a leading member dimension G on every tensor).
 
     - ``obs``, ``next_obs``: :class:`Observation` with leading shape (S, N)
     - ``actions``:     (S, N, A) executed commands in m/s
@@ -48,6 +48,24 @@ class Batch:
     team_reward: torch.Tensor
     next_obs: Observation
     terminated: torch.Tensor
+
+    def with_members(self) -> Batch:
+        """This batch as the batch of a group of one: every tensor with a leading member dimension of 1 (views)."""
+        return Batch(obs=self.obs.map(lambda t: t.unsqueeze(0)), actions=self.actions.unsqueeze(0),
+                     rewards=self.rewards.unsqueeze(0), team_reward=self.team_reward.unsqueeze(0),
+                     next_obs=self.next_obs.map(lambda t: t.unsqueeze(0)), terminated=self.terminated.unsqueeze(0))
+
+    @staticmethod
+    def stack(batches: Sequence[Batch]) -> Batch:
+        """G members' batches (each of S transitions) as one batch with the member dimension first: (G, S, …)."""
+        def obs(field: str) -> Observation:
+            parts = [getattr(b, field).tensors() for b in batches]
+            return Observation(**{name: torch.stack([p[name] for p in parts]) for name in parts[0]})
+
+        return Batch(obs=obs("obs"), actions=torch.stack([b.actions for b in batches]),
+                     rewards=torch.stack([b.rewards for b in batches]),
+                     team_reward=torch.stack([b.team_reward for b in batches]), next_obs=obs("next_obs"),
+                     terminated=torch.stack([b.terminated for b in batches]))
 
 
 class Learner(Protocol):

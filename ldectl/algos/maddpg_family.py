@@ -38,6 +38,14 @@ Q(z, a, lookahead(o, a)) is still a critic of the state and the action; the
 actor's gradient flows through them, which is the point: "this command
 lands on the slot" becomes a feature instead of a learnt subtraction.
 
+Members (ours). One object trains G independent learners side by side
+(``ldectl train --seeds``): every network is stacked (:mod:`ldectl.nn.stacked`),
+each member with its own weights, optimiser moments, target-noise seed and
+losses; a single run is G = 1. The single-run methods (:meth:`act`,
+:meth:`update`, :meth:`state_dict`, …) take and give tensors without the member
+dimension; :meth:`act_members` and :meth:`update_members` take it first. On
+one thread, member g computes bit for bit what a single run of its seed does.
+
 Critic loss (eq. 3): mean over the batch of (y − Q_g)² + λ·Σ_i (y_i − Q_l,i)²,
 the sum over drones as the paper writes it.
 
@@ -57,44 +65,56 @@ in keeping with the role the paper gives it; tune β in the spec.
 
 from __future__ import annotations
 
-import copy
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
 
 from ldectl.algos.learner import Batch
-from ldectl.nn.actor import ActionSpace, Actor, Policy
-from ldectl.nn.critics import NEIGHBOUR_REACH, ConcatCritic, LocalCritic, Lookahead, SetCritic
-from ldectl.nn.encoders import GATEncoder, MLPEncoder
+from ldectl.algos.maddpg_networks import (
+    NETWORKS,
+    MaddpgFamilySpec,
+    build_encoder,
+    build_member_networks,
+    build_policy,
+    lookahead_of,
+)
+from ldectl.algos.members import MemberNetworks
+from ldectl.algos.stacked_adam import (
+    clip_members,
+    load_member_optimizer_state,
+    member_optimizer_state,
+    parameters_of,
+    stacked_adam,
+)
+from ldectl.nn.actor import ActionSpace, Policy
+from ldectl.nn.critics import Lookahead
 from ldectl.sim.types import SLOT_OFFSET, Observation
-from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec, ShapingSpec
+from ldectl.specs.experiment import LdeMaddpgSpec, ShapingSpec
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
 if TYPE_CHECKING:
     from ldectl.sim.world import StepResult
 
-MaddpgFamilySpec = LdeMaddpgSpec | MaddpgSpec  # GatMaddpgSpec is an LdeMaddpgSpec
+__all__ = ["NETWORKS", "MaddpgFamily", "MaddpgFamilySpec", "build_encoder", "build_maddpg_family", "build_maddpg_group",
+           "build_policy"]
 
-
-def _target_copy(module: nn.Module) -> nn.Module:
-    target = copy.deepcopy(module)
-    target.requires_grad_(False)
-    return target
 
 
 class MaddpgFamily:
-    """Online and target networks, Adam optimisers and the update of one MADDPG-family learner."""
+    """Online and target networks, Adam optimisers and the update of G stacked MADDPG-family learners.
+
+    ``members`` holds each member's plain online networks by name (:data:`NETWORKS`;
+    ``critic_encoder`` None for the shared encoder, ``local_critic`` None without one),
+    all of one architecture; ``noise_seeds`` one target-noise seed per member.
+    """
 
     def __init__(
         self,
         *,
         kind: str,
-        policy: Policy,
-        critic_encoder: nn.Module | None,
-        global_critic: nn.Module,
-        local_critic: LocalCritic | None,
+        members: Sequence[Mapping[str, nn.Module | None]],
         gamma: float,
         tau: float,
         lr_actor: float,
@@ -107,11 +127,15 @@ class MaddpgFamily:
         shaping: ShapingSpec | None = None,
         target_noise: float = 0.0,
         target_noise_clip: float = 0.0,
-        noise_seed: int = 0,
+        noise_seeds: Sequence[int] = (0,),
         lookahead: Lookahead | None = None,
         own_credit: bool = False,
+        device: torch.device | str = "cpu",
     ) -> None:
+        if not members or len(noise_seeds) != len(members):
+            raise ValueError(f"{len(members)} members and {len(noise_seeds)} noise seeds: give one seed per member")
         self.kind = kind
+        self.members = len(members)
         self.own_credit = own_credit
         self.gamma, self.tau, self.beta, self.lam = gamma, tau, beta, lam
         self.max_grad_norm = max_grad_norm
@@ -119,41 +143,68 @@ class MaddpgFamily:
         self.shaping = shaping if shaping is not None else ShapingSpec(far_gain=0.0, near_gain=0.0)
         self.position_scale = position_scale
         self._lookahead = lookahead
-        self.target_noise, self.target_noise_clip, self.noise_seed = target_noise, target_noise_clip, noise_seed
-        self.policy = policy
-        self.shared_encoder = critic_encoder is None
-        self.critic_encoder = policy.encoder if critic_encoder is None else critic_encoder
-        self.global_critic = global_critic
-        self.local_critic = local_critic
-        self.target_policy = _target_copy(policy)
-        self.target_critic_encoder = self.target_policy.encoder if self.shared_encoder else _target_copy(self.critic_encoder)
-        self.target_global_critic = _target_copy(global_critic)
-        self.target_local_critic = _target_copy(local_critic) if local_critic is not None else None
-        critic_params = [*self.critic_encoder.parameters(), *global_critic.parameters()]
-        if local_critic is not None:
-            critic_params += list(local_critic.parameters())
-        actor_params = policy.actor.parameters() if self.shared_encoder else policy.parameters()
-        self.actor_optimizer = torch.optim.Adam(actor_params, lr=lr_actor)
-        self.critic_optimizer = torch.optim.Adam(critic_params, lr=lr_critic)
+        self.target_noise, self.target_noise_clip = target_noise, target_noise_clip
+        self.noise_seeds = [int(s) for s in noise_seeds]
+        present = [name for name in NETWORKS if members[0].get(name) is not None]
+        self.shared_encoder = "critic_encoder" not in present
+        self.nets = MemberNetworks([{name: m[name] for name in present} for m in members], targets=present, device=device)
+        n = self.nets
+        self._policy: Policy = n["policy"]  # type: ignore[assignment]
+        self._target_policy: Policy = n["target_policy"]  # type: ignore[assignment]
+        self._critic_encoder = self._policy.encoder if self.shared_encoder else n["critic_encoder"]
+        self._target_critic_encoder = self._target_policy.encoder if self.shared_encoder else n["target_critic_encoder"]
+        self._global_critic, self._target_global_critic = n["global_critic"], n["target_global_critic"]
+        self._local_critic, self._target_local_critic = n.get("local_critic"), n.get("target_local_critic")
+        critic_params = [*self._critic_encoder.parameters(), *self._global_critic.parameters()]
+        if self._local_critic is not None:
+            critic_params += list(self._local_critic.parameters())
+        actor_params = self._policy.actor.parameters() if self.shared_encoder else self._policy.parameters()
+        self.actor_optimizer = stacked_adam(list(actor_params), lr_actor)
+        self.critic_optimizer = stacked_adam(critic_params, lr_critic)
         self.updates = 0
 
     @property
     def action_space(self) -> ActionSpace:
-        return self.policy.action_space
+        return self._policy.action_space
+
+    # ------------------------------------------------------------------ networks
 
     def modules(self) -> dict[str, nn.Module]:
-        """Every network by name, targets included (the local critic only where there is one)."""
-        named: dict[str, nn.Module | None] = {
-            "policy": self.policy,
-            "critic_encoder": None if self.shared_encoder else self.critic_encoder,
-            "global_critic": self.global_critic,
-            "local_critic": self.local_critic,
-            "target_policy": self.target_policy,
-            "target_critic_encoder": None if self.shared_encoder else self.target_critic_encoder,
-            "target_global_critic": self.target_global_critic,
-            "target_local_critic": self.target_local_critic,
-        }
-        return {name: m for name, m in named.items() if m is not None}
+        """Member 0's networks (all of a single run's) by name, targets included, as plain modules whose
+        parameters are views of the stacked ones (:meth:`MemberNetworks.view`)."""
+        return self.nets.views(0)
+
+    def member_policy(self, g: int) -> Policy:
+        """Member g's policy as a plain module: what its evaluations fly and its checkpoints store."""
+        return self.nets.view(g, "policy")  # type: ignore[return-value]
+
+    @property
+    def policy(self) -> Policy:
+        return self.member_policy(0)
+
+    @property
+    def target_policy(self) -> Policy:
+        return self.nets.view(0, "target_policy")  # type: ignore[return-value]
+
+    @property
+    def critic_encoder(self) -> nn.Module:
+        return self.policy.encoder if self.shared_encoder else self.nets.view(0, "critic_encoder")
+
+    @property
+    def target_critic_encoder(self) -> nn.Module:
+        return self.target_policy.encoder if self.shared_encoder else self.nets.view(0, "target_critic_encoder")
+
+    @property
+    def global_critic(self) -> nn.Module:
+        return self.nets.view(0, "global_critic")
+
+    @property
+    def target_global_critic(self) -> nn.Module:
+        return self.nets.view(0, "target_global_critic")
+
+    @property
+    def local_critic(self) -> nn.Module | None:
+        return self.nets.view(0, "local_critic") if self._local_critic is not None else None
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """``actor``: policy encoder + actor (lr_actor); ``critic``: critic encoder + critics (lr_critic)."""
@@ -163,17 +214,14 @@ class MaddpgFamily:
 
     @torch.no_grad()
     def act(self, obs: Observation, noise_std: float = 0.0, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Actions (B, N, A) in m/s: the policy plus Gaussian noise of std ``noise_std``·v_max, clipped to the action space.
+        """Actions (B, N, A) in m/s of a single run: the policy plus Gaussian noise of std ``noise_std``·v_max,
+        clipped to the action space. The noise is drawn on the generator's device and moved to the actions'."""
+        return self.action_space.with_noise(self.act_members(obs.map(lambda t: t.unsqueeze(0)))[0], noise_std, generator)
 
-        The noise is drawn on the generator's device and moved to the actions'.
-        """
-        actions = self.policy(obs)
-        if noise_std > 0.0:
-            if generator is None:
-                raise ValueError("act: noise_std > 0 needs a torch.Generator")
-            noise = torch.randn(actions.shape, generator=generator, device=generator.device)
-            actions = actions + (noise_std * self.action_space.v_max) * noise.to(actions.device, actions.dtype)
-        return self.action_space.clip(actions)
+    @torch.no_grad()
+    def act_members(self, obs: Observation) -> torch.Tensor:
+        """Every member's policy actions (G, B, N, A) for observations (G, B, N, …), without exploration."""
+        return self._policy(obs)
 
     # ------------------------------------------------------------------ learning
 
@@ -191,7 +239,7 @@ class MaddpgFamily:
 
     @torch.no_grad()
     def learning_rewards(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-drone (S, N) and team (S,) rewards the TD targets use: the stored ones plus the progress shaping
+        """Per-drone (…, S, N) and team (…, S) rewards the TD targets use: the stored ones plus the progress shaping
         F_i = γ(1 − done)·Φ_i(o′) − Φ_i(o) (:meth:`potential`); the team reward gains the mean of the F_i."""
         if self.shaping.far_gain == 0.0 and self.shaping.near_gain == 0.0:
             return batch.rewards, batch.team_reward
@@ -205,104 +253,125 @@ class MaddpgFamily:
         return self._lookahead(obs, actions) if self._lookahead is not None else None
 
     def _target_noise(self, like: torch.Tensor) -> torch.Tensor:
-        """Clipped Gaussian noise for the target actions, drawn from (noise seed, update number) so that a
-        resumed run draws what the uninterrupted one would."""
-        generator = torch.Generator().manual_seed((self.noise_seed * 1_000_003 + self.updates) % 2**63)
-        noise = torch.randn(like.shape, generator=generator).to(like.device, like.dtype)
+        """Clipped Gaussian noise for the target actions (G, S, N, A) (or a single run's (S, N, A)), each
+        member's drawn from (its noise seed, update number), so that a resumed run draws what the
+        uninterrupted one would and a member draws what its seed alone would."""
+        single = like.dim() == 3
+        shape = like.shape if single else like.shape[1:]
+        draws = []
+        for seed in self.noise_seeds[:1] if single else self.noise_seeds:
+            generator = torch.Generator().manual_seed((seed * 1_000_003 + self.updates) % 2**63)
+            draws.append(torch.randn(shape, generator=generator))
+        noise = (draws[0] if single else torch.stack(draws)).to(like.device, like.dtype)
         limit = self.target_noise_clip * self.action_space.v_max
         return (noise * (self.target_noise * self.action_space.v_max)).clamp_(-limit, limit)
 
     @torch.no_grad()
     def targets(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """TD targets y (S,) and y_i (S, N), the latter None without a local critic.
+        """A single run's TD targets y (S,) and y_i (S, N) (see :meth:`member_targets`)."""
+        y_global, y_local = self.member_targets(batch.with_members())
+        return y_global[0], (y_local[0] if y_local is not None else None)
+
+    @torch.no_grad()
+    def member_targets(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """TD targets y (G, S) and y_i (G, S, N), the latter None without a local critic.
 
         y = r_team + γ(1−done)·Q_g′(z′, μ′(o′)) and y_i = r_i + γ(1−done)·Q_l′(z_i′, μ′(o_i′), z̄′),
         done = terminated only: a time-limit truncation bootstraps.
         """
         not_done = 1.0 - batch.terminated.to(batch.team_reward.dtype)
         if self.shared_encoder:
-            next_z = self.target_policy.encoder(batch.next_obs)
-            next_actions = self.target_policy.actor(next_z)
+            next_z = self._target_policy.encoder(batch.next_obs)
+            next_actions = self._target_policy.actor(next_z)
         else:
-            next_actions = self.target_policy(batch.next_obs)
-            next_z = self.target_critic_encoder(batch.next_obs)
+            next_actions = self._target_policy(batch.next_obs)
+            next_z = self._target_critic_encoder(batch.next_obs)
         if self.target_noise > 0.0:
             next_actions = self.action_space.clip(next_actions + self._target_noise(next_actions))
         next_extra = self.lookahead(batch.next_obs, next_actions)
-        next_q = self.target_global_critic(next_z, next_actions, next_extra)
+        next_q = self._target_global_critic(next_z, next_actions, next_extra)
         rewards, team_reward = self.learning_rewards(batch)
         y_global = team_reward + self.gamma * not_done * next_q
-        if self.target_local_critic is None:
+        if self._target_local_critic is None:
             return y_global, None
-        y_local = rewards + self.gamma * not_done.unsqueeze(-1) * self.target_local_critic(next_z, next_actions, next_extra)
-        return y_global, y_local
+        next_local = self._target_local_critic(next_z, next_actions, next_extra)
+        return y_global, rewards + self.gamma * not_done.unsqueeze(-1) * next_local
 
     def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step on the critics, one on the actor, then a soft target update; returns scalar stats."""
+        """One update of a single run (G = 1) from ``batch`` (S transitions); returns scalar stats."""
+        return self.update_members(batch.with_members())[0]
+
+    def update_members(self, batch: Batch) -> list[dict[str, float]]:
+        """One gradient step on every member's critics, one on its actor, then a soft target update.
+
+        ``batch`` has the member dimension first (G, S, …); returns each member's scalar stats.
+        Losses are per member (G,); their sum is differentiated, which gives each member the
+        gradient of its own loss.
+        """
         obs, actions = batch.obs, batch.actions
-        y_global, y_local = self.targets(batch)
+        y_global, y_local = self.member_targets(batch)
 
         # update critics
-        z = self.critic_encoder(obs)
+        z = self._critic_encoder(obs)
         extra = self.lookahead(obs, actions)
-        q_global = self.global_critic(z, actions, extra)
-        global_loss = (y_global - q_global).square().mean()
+        q_global = self._global_critic(z, actions, extra)  # (G, S)
+        global_loss = (y_global - q_global).square().mean(-1)
         critic_loss = global_loss
-        stats = {"global_critic_loss": global_loss, "q_global": q_global.mean()}
-        if self.local_critic is not None and y_local is not None:
-            q_local = self.local_critic(z, actions, extra)
-            local_loss = (y_local - q_local).square().sum(-1).mean()
+        stats = {"global_critic_loss": global_loss, "q_global": q_global.mean(-1)}
+        if self._local_critic is not None and y_local is not None:
+            q_local = self._local_critic(z, actions, extra)  # (G, S, N)
+            local_loss = (y_local - q_local).square().sum(-1).mean(-1)
             critic_loss = critic_loss + self.lam * local_loss
-            stats |= {"local_critic_loss": local_loss, "q_local": q_local.mean()}
+            stats |= {"local_critic_loss": local_loss, "q_local": q_local.mean((-2, -1))}
         stats["critic_loss"] = critic_loss
         stats["critic_grad_norm"] = self._step(self.critic_optimizer, critic_loss)
 
         # update actor (against the critics just updated; their weights stay fixed here)
         if self.shared_encoder:
             z = z.detach()  # the embeddings the critic step saw; the actor loss does not move the encoder
-            raw = self.policy.actor.net(z)
+            raw = self._policy.actor.net(z)
         else:
             with torch.no_grad():
-                z = self.critic_encoder(obs)
-            raw = self.policy.actor.net(self.policy.encoder(obs))
+                z = self._critic_encoder(obs)
+            raw = self._policy.actor.net(self._policy.encoder(obs))
         policy_actions = self.action_space.squash(raw)
         extra = self.lookahead(obs, policy_actions)
-        objective = self.global_critic(z, policy_actions, extra)
-        if self.local_critic is not None and self.beta > 0.0:
-            objective = objective + self.beta * self.local_critic(z, policy_actions, extra).sum(-1)
+        objective = self._global_critic(z, policy_actions, extra)  # (G, S)
+        if self._local_critic is not None and self.beta > 0.0:
+            objective = objective + self.beta * self._local_critic(z, policy_actions, extra).sum(-1)
         # A small penalty on the pre-squash output keeps the actor out of tanh
         # saturation, where its direction and speed stop receiving gradient (ours).
-        actor_loss = -objective.mean() + self.action_penalty * raw.square().sum(-1).mean()
+        actor_loss = -objective.mean(-1) + self.action_penalty * raw.square().sum(-1).mean((-2, -1))
         stats["actor_loss"] = actor_loss
         stats["actor_grad_norm"] = self._step(self.actor_optimizer, actor_loss)
 
         # soft-update targets
         self.soft_update_targets()
         self.updates += 1
-        values = torch.stack([v.detach().float() for v in stats.values()]).tolist()  # one device sync
-        return dict(zip(stats, values, strict=True))
+        values = torch.stack([v.detach().float() for v in stats.values()]).T.tolist()  # one device sync
+        return [dict(zip(stats, row, strict=True)) for row in values]
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> torch.Tensor:
-        """Gradients of ``loss`` for this optimiser's parameters only, clipped, then one step; returns the unclipped norm."""
-        params = [p for group in optimizer.param_groups for p in group["params"]]
-        grads = torch.autograd.grad(loss, params, allow_unused=True)
+        """Gradients of each member's ``loss`` (G,) for this optimiser's parameters only, clipped per member,
+        then one step; returns the unclipped norms (G,)."""
+        params = parameters_of(optimizer)
+        grads = torch.autograd.grad(loss.sum(), params, allow_unused=True)
+        norm = clip_members(grads, self.members, self.max_grad_norm)
         for p, g in zip(params, grads, strict=True):
             p.grad = g
-        limit = self.max_grad_norm if self.max_grad_norm is not None else float("inf")
-        norm = torch.nn.utils.clip_grad_norm_([p for p in params if p.grad is not None], limit)
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
         return norm
 
     @torch.no_grad()
     def soft_update_targets(self) -> None:
-        """ω′ ← τ·ω + (1 − τ)·ω′ for every target network (eq. 5)."""
-        online = self.modules()
-        for name, module in online.items():
-            if name.startswith("target_"):
-                continue
-            for target_p, p in zip(online[f"target_{name}"].parameters(), module.parameters(), strict=True):
-                target_p.lerp_(p, self.tau)
+        """ω′ ← τ·ω + (1 − τ)·ω′ for every target network (eq. 5), one fused call over all parameters."""
+        targets, online = [], []
+        for name, module in self.nets.items():
+            if not name.startswith("target_"):
+                targets += list(self.nets[f"target_{name}"].parameters())
+                online += list(module.parameters())
+        torch._foreach_lerp_(targets, online, self.tau)
 
     # ------------------------------------------------------------------ state
 
@@ -312,64 +381,48 @@ class MaddpgFamily:
         return step.credit_reward if self.own_credit else step.reward
 
     def state_dict(self) -> dict[str, Any]:
-        """Everything an exact resume needs, as one nested mapping (copies).
+        """A single run's state (member 0, see :meth:`member_state_dict`)."""
+        return self.member_state_dict(0)
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restore a single run's state (into member 0, see :meth:`load_member_state_dict`)."""
+        self.load_member_state_dict(0, state)
+
+    def member_state_dict(self, g: int) -> dict[str, Any]:
+        """Everything an exact resume of member g needs, as one nested mapping (copies), in the format
+        of a single run's learner.
 
         ``modules``: every network's state dict, targets included;
         ``optimizers``: each Adam's state dict (moments and step counts);
         ``updates`` and ``noise_seed`` (the seed of the target-smoothing noise).
         """
         return {
-            "modules": {name: _copied(module.state_dict()) for name, module in self.modules().items()},
-            "optimizers": {name: copy.deepcopy(optimizer.state_dict()) for name, optimizer in self.optimizers().items()},
+            "modules": self.nets.member_state(g),
+            "optimizers": {name: member_optimizer_state(optimizer, g) for name, optimizer in self.optimizers().items()},
             "updates": self.updates,
-            "noise_seed": self.noise_seed,
+            "noise_seed": self.noise_seeds[g],
         }
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restore what :meth:`state_dict` returned (from this kind of learner, with the same spec)."""
-        modules, optimizers = self.modules(), self.optimizers()
-        if set(state.get("modules", {})) != set(modules) or set(state.get("optimizers", {})) != set(optimizers):
+    def load_member_state_dict(self, g: int, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`member_state_dict` (or a single run's :meth:`state_dict`) returned into member g;
+        every member must be at the same update count. ValueError if it does not fit."""
+        names, optimizers = self.nets.names(), self.optimizers()
+        if set(state.get("modules", {})) != set(names) or set(state.get("optimizers", {})) != set(optimizers):
             raise ValueError(
                 f"state holds networks {sorted(state.get('modules', {}))} and optimisers {sorted(state.get('optimizers', {}))}; "
-                f"a {self.kind} learner has {sorted(modules)} and {sorted(optimizers)}"
+                f"a {self.kind} learner has {sorted(names)} and {sorted(optimizers)}"
             )
-        for name, module in modules.items():
-            try:
-                module.load_state_dict(state["modules"][name], strict=True)
-            except RuntimeError as exc:
-                raise ValueError(f"state of {name} does not fit this {self.kind} learner: {exc}") from exc
+        updates = int(state.get("updates", 0))
+        if g > 0 and updates != self.updates:
+            raise ValueError(f"member {g} has made {updates} updates and member 0 {self.updates}; members update together")
+        self.nets.load_member_state(g, state["modules"], f"{self.kind} learner")
         for name, optimizer in optimizers.items():
-            optimizer.load_state_dict(state["optimizers"][name])
-        self.updates = int(state.get("updates", 0))
-        self.noise_seed = int(state.get("noise_seed", self.noise_seed))
-
-
-def _copied(tensors: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    return {key: value.detach().clone() for key, value in tensors.items()}
+            load_member_optimizer_state(optimizer, g, state["optimizers"][name])
+        self.updates = updates
+        self.noise_seeds[g] = int(state.get("noise_seed", self.noise_seeds[g]))
 
 
 # ---------------------------------------------------------------------- building
-
-
-def build_encoder(spec: MaddpgFamilySpec, observation: ObservationSpec) -> nn.Module:
-    """The encoder the spec's algorithm uses: GAT for LDE-/GAT-MADDPG, the flat MLP for MADDPG."""
-    if isinstance(spec, LdeMaddpgSpec):
-        return GATEncoder(
-            spec.embed_dim, layers=spec.gat_layers, heads=spec.gat_heads, own_velocity=spec.own_velocity,
-            fine_gain=spec.slot_fine_gain,
-        )
-    return MLPEncoder(
-        spec.embed_dim, observation.max_neighbours, observation.max_obstacles, own_velocity=spec.own_velocity,
-        fine_gain=spec.slot_fine_gain,
-    )
-
-
-def build_policy(
-    spec: MaddpgFamilySpec, drone: DroneSpec, observation: ObservationSpec, device: torch.device | str = "cpu"
-) -> Policy:
-    """A fresh policy of the spec's shape; load :meth:`MaddpgFamily.policy_state` into it to evaluate."""
-    actor = Actor(spec.embed_dim, spec.actor_hidden, ActionSpace.from_drone(drone))
-    return Policy(build_encoder(spec, observation), actor).to(device)
 
 
 def build_maddpg_family(
@@ -382,55 +435,44 @@ def build_maddpg_family(
     seed: int | None = None,
     dt: float,
 ) -> MaddpgFamily:
-    """The learner for ``spec.kind``; ``num_agents`` matters only for the concat critic, ``dt`` (the
-    scenario's time step) only for the critics' lookahead features.
+    """The learner for ``spec.kind`` (one member); ``num_agents`` matters only for the concat critic, ``dt``
+    (the scenario's time step) only for the critics' lookahead features. See :func:`build_member_networks`."""
+    return build_maddpg_group(spec, drone, observation, num_agents, device, seeds=[seed], dt=dt)
 
-    With ``seed`` the initial weights come from ``torch.manual_seed(seed)``
-    without touching the global RNG; without it, from the global RNG. Weights
-    are drawn on the CPU, so a seed gives the same network on every device.
-    """
+
+def build_maddpg_group(
+    spec: MaddpgFamilySpec,
+    drone: DroneSpec,
+    observation: ObservationSpec,
+    num_agents: int,
+    device: torch.device | str = "cpu",
+    *,
+    seeds: Sequence[int | None],
+    dt: float,
+) -> MaddpgFamily:
+    """G learners of one spec stacked, member g's weights drawn from ``seeds[g]`` as a single run of it would."""
     if num_agents < 1:
         raise ValueError(f"num_agents {num_agents} must be at least 1")
-    with torch.random.fork_rng(devices=[], enabled=seed is not None):
-        if seed is not None:
-            torch.manual_seed(seed)
-        policy = build_policy(spec, drone, observation)
-        critic_encoder = None if spec.shared_encoder else build_encoder(spec, observation)
-        dims, scale, hidden = drone.action_dims, drone.v_max, spec.critic_hidden
-        lookahead = Lookahead(
-            parts=tuple(spec.critic_lookahead), dt=dt, position_scale=observation.position_scale,
-            velocity_scale=observation.velocity_scale, fine_gain=spec.slot_fine_gain,
-            reach=NEIGHBOUR_REACH * drone.safe_distance,
-        )
-        extra = lookahead.dims
-        if isinstance(spec, MaddpgSpec) or spec.global_critic == "concat":
-            global_critic: nn.Module = ConcatCritic(spec.embed_dim, dims, hidden, scale, num_agents, extra)
-        else:
-            global_critic = SetCritic(spec.embed_dim, dims, hidden, scale, extra)
-        with_local = spec.kind == "lde-maddpg"
-        local_critic = LocalCritic(spec.embed_dim, dims, hidden, scale, extra) if with_local else None
-    beta = spec.beta if isinstance(spec, LdeMaddpgSpec) else 0.0
-    lam = spec.lam if isinstance(spec, LdeMaddpgSpec) else 0.0
+    members = [build_member_networks(spec, drone, observation, num_agents, seed=seed, dt=dt) for seed in seeds]
+    lookahead = lookahead_of(spec, drone, observation, dt)
     learner = MaddpgFamily(
         kind=spec.kind,
-        policy=policy.to(device),
-        critic_encoder=critic_encoder.to(device) if critic_encoder is not None else None,
-        global_critic=global_critic.to(device),
-        local_critic=local_critic.to(device) if local_critic is not None else None,
+        members=members,
         gamma=spec.gamma,
         tau=spec.tau,
         lr_actor=spec.lr_actor,
         lr_critic=spec.lr_critic,
-        beta=beta,
-        lam=lam,
+        beta=spec.beta if isinstance(spec, LdeMaddpgSpec) else 0.0,
+        lam=spec.lam if isinstance(spec, LdeMaddpgSpec) else 0.0,
         max_grad_norm=spec.max_grad_norm,
         action_penalty=spec.action_penalty,
         shaping=spec.shaping,
         target_noise=spec.target_noise,
         target_noise_clip=spec.target_noise_clip,
-        noise_seed=seed if seed is not None else 0,
+        noise_seeds=[seed if seed is not None else 0 for seed in seeds],
         position_scale=observation.position_scale,
         lookahead=lookahead if lookahead.parts else None,
         own_credit=isinstance(spec, LdeMaddpgSpec) and spec.local_reward == "own",
+        device=device,
     )
     return learner

@@ -29,10 +29,10 @@ def bench_env_command(
     """Time full World.step calls (dynamics, obstacles, observation, reward, metrics) with random actions."""
     from ldectl.sim.bench import bench_env
     from ldectl.sim.device import resolve_device
-    from ldectl.sim.threads import apply_threads
+    from ldectl.sim.threads import prepare_process
 
     with errors_to_exit(ctx):
-        choice = apply_threads(threads)
+        choice = prepare_process(threads)
         figures = bench_env(envs, agents, steps, resolve_device(device), scenario)
     payload = {
         "agent_steps_per_s": figures["agent_steps_per_s"],

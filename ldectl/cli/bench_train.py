@@ -27,12 +27,12 @@ def bench_train_command(
     json_output: JsonOption = False,
 ) -> None:
     """Time the training loop at the spec's update ratio and at --updates/--per-frames, and one update."""
-    from ldectl.sim.threads import apply_threads
+    from ldectl.sim.threads import prepare_process
     from ldectl.specs.resolve import TrainOverrides, resolve_experiment
     from ldectl.training.bench import bench_train
 
     with errors_to_exit(ctx):
-        choice = apply_threads(threads)
+        choice = prepare_process(threads)
         spec = resolve_experiment(config, TrainOverrides(algo=algo))
         figures = bench_train(spec, frames=frames, updates=updates, per_frames=per_frames, update_repeats=repeats, device=device)
         figures["threads_source"] = choice.source

@@ -65,12 +65,12 @@ def compare_command(
     # The comparison library and the tables load scipy.stats: imported when the command runs, not at CLI start-up.
     from ldectl.evaluation.compare import CompareRequest, RunnerBackend, run_compare, validate_metrics
     from ldectl.report.tables import render_compare
-    from ldectl.sim.threads import apply_threads
+    from ldectl.sim.threads import prepare_process
 
     app_state = state(ctx)
     progress = app_state.err.log if app_state.progress_enabled(json_output, quiet) else None
     with errors_to_exit(ctx):
-        apply_threads(threads)
+        prepare_process(threads)
         metric = validate_metrics(metric)
         if plot is not None:  # fail before the evaluations, not after
             require_matplotlib()

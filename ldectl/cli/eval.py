@@ -51,11 +51,11 @@ def eval_command(
 ) -> None:
     """Evaluate a policy: SPEC §9 metrics with mean, std and 95% bootstrap CI over the episodes."""
     from ldectl.evaluation.policies import evaluate_named
-    from ldectl.sim.threads import apply_threads
+    from ldectl.sim.threads import prepare_process
 
     app_state = state(ctx)
     with errors_to_exit(ctx), _progress(app_state.err, app_state.progress_enabled(json_output, quiet)) as progress:
-        apply_threads(threads)
+        prepare_process(threads)
         result = evaluate_named(
             name, scenario=scenario, random=random, formation=formation, episodes=episodes, seed=seed,
             device=device, save_trajectories=save_trajectories, progress=progress,

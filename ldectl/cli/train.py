@@ -92,7 +92,7 @@ def train_command(
 ) -> None:
     """Train a policy; with no arguments, LDE-MADDPG on s7 with diamond-9."""
     from ldectl.errors import UsageError
-    from ldectl.sim.threads import apply_threads
+    from ldectl.sim.threads import prepare_process
     from ldectl.specs.experiment import BudgetSpec
     from ldectl.specs.resolve import TrainOverrides, resolve_experiment
     from ldectl.store.registry import Registry
@@ -103,7 +103,7 @@ def train_command(
         if steps is not None and episodes is not None:
             raise UsageError("--steps and --episodes both given", "train", "give one budget")
         budget = BudgetSpec(steps=steps) if steps else BudgetSpec(episodes=episodes) if episodes else None
-        thread_choice = apply_threads(threads)
+        thread_choice = prepare_process(threads)
         if resume is not None:
             fixed = {"--config": config, "--scenario": scenario, "--formation": formation, "--algo": algo,
                      "--seed": seed, "--name": name, "--preset": preset}

@@ -50,6 +50,19 @@ class ActionSpace:
         radius = torch.sqrt(x.square().sum(-1, keepdim=True) + _TINY)
         return x * (self.v_max * torch.tanh(radius) / radius)
 
+    def with_noise(self, actions: torch.Tensor, noise_std: float, generator: torch.Generator | None) -> torch.Tensor:
+        """``actions (…, A)`` plus Gaussian noise of std ``noise_std``·v_max, clipped to the space.
+
+        The noise is drawn from ``generator`` on its device (the trainers keep
+        theirs on the CPU) and moved to the actions'.
+        """
+        if noise_std > 0.0:
+            if generator is None:
+                raise ValueError("act: noise_std > 0 needs a torch.Generator")
+            noise = torch.randn(actions.shape, generator=generator, device=generator.device)
+            actions = actions + (noise_std * self.v_max) * noise.to(actions.device, actions.dtype)
+        return self.clip(actions)
+
     def clip(self, actions: torch.Tensor) -> torch.Tensor:
         """Limit commands ``(..., A)`` the way the world does: norm clip (ball) or per-axis clamp (box)."""
         if self.kind == "box":
@@ -64,7 +77,7 @@ class Actor(nn.Module):
     One actor serves every drone. The last layer starts small (±3e-3, as in
     DDPG) so the first actions sit near hover, away from tanh saturation.
 
-    ``forward(z (B, N, embed_dim)) -> actions (B, N, A)`` in m/s.
+    ``forward(z (B, N, embed_dim)) -> actions (B, N, A)`` in m/s (with a leading G when stacked).
     """
 
     def __init__(self, embed_dim: int, hidden: Sequence[int], action_space: ActionSpace) -> None:
@@ -83,7 +96,8 @@ class Policy(nn.Module):
     """Encoder + actor: what each drone runs at execution time.
 
     ``forward(obs: Observation) -> actions (B, N, A)`` in m/s, inside the
-    action space; ``embed(obs) -> z (B, N, embed_dim)``.
+    action space; ``embed(obs) -> z (B, N, embed_dim)``. A stacked policy
+    (:mod:`ldectl.nn.stacked`) takes and gives every tensor with a leading G.
     """
 
     def __init__(self, encoder: nn.Module, actor: Actor) -> None:

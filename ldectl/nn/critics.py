@@ -6,6 +6,12 @@ A critic built with ``extra_dims`` > 0 also reads per-drone features
 ``extra (B, N, extra_dims)`` that depend on the action (the learner's
 lookahead, see :func:`slot_lookahead` and :func:`neighbour_lookahead`),
 joined to each drone's action.
+
+Each critic's first layer is applied block by block (:func:`~ldectl.nn.stacked.split_linear`):
+the embedding block, the action block and, for the local critic, the mean
+embedding z̄ once per environment. The actor's update then back-propagates
+through the action block alone, and the weights and their shapes are those of
+one layer on the concatenation.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from torch import nn
 
 from ldectl.nn.encoders import fine_copy
 from ldectl.nn.mlp import mlp
+from ldectl.nn.stacked import split_linear
 from ldectl.sim.types import SLOT_OFFSET, Observation
 
 SLOT_LOOKAHEAD_DIM = 4  # fine copy of the next slot offset (3) and its log-distance (1)
@@ -123,6 +130,13 @@ def _joined(actions: torch.Tensor, action_scale: float, extra: torch.Tensor | No
     return scaled if extra is None else torch.cat([scaled, extra], dim=-1)
 
 
+def _rest(net: nn.Sequential, h: torch.Tensor) -> torch.Tensor:
+    """``net`` after its first layer, applied to that layer's output ``h``."""
+    for layer in list(net)[1:]:
+        h = layer(h)
+    return h
+
+
 class SetCritic(nn.Module):
     """Permutation-invariant global critic for any N (ours, the default, SPEC §11).
 
@@ -141,8 +155,9 @@ class SetCritic(nn.Module):
         self.action_scale = action_scale
 
     def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
-        per_drone = self.per_drone(torch.cat([z, _joined(actions, self.action_scale, extra)], dim=-1))
-        return self.head(per_drone.mean(dim=1)).squeeze(-1)
+        first = split_linear(self.per_drone[0], [z, _joined(actions, self.action_scale, extra)])
+        per_drone = _rest(self.per_drone, first)
+        return self.head(per_drone.mean(dim=-2)).squeeze(-1)
 
 
 class ConcatCritic(nn.Module):
@@ -166,14 +181,15 @@ class ConcatCritic(nn.Module):
         self.action_scale = action_scale
 
     def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
-        b, n, _ = z.shape
+        n = z.shape[-2]
         if n != self.num_agents:
             raise ValueError(
                 f"the concat critic was built for {self.num_agents} drones and got {n}; "
                 "use global_critic: set for other swarm sizes"
             )
-        joint = torch.cat([z.reshape(b, -1), _joined(actions, self.action_scale, extra).reshape(b, -1)], dim=-1)
-        return self.net(joint).squeeze(-1)
+        joined = _joined(actions, self.action_scale, extra)
+        first = split_linear(self.net[0], [z.flatten(-2), joined.flatten(-2)])
+        return _rest(self.net, first).squeeze(-1)
 
 
 class LocalCritic(nn.Module):
@@ -190,5 +206,6 @@ class LocalCritic(nn.Module):
         self.action_scale = action_scale
 
     def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
-        context = z.mean(dim=1, keepdim=True).expand_as(z)
-        return self.net(torch.cat([z, _joined(actions, self.action_scale, extra), context], dim=-1)).squeeze(-1)
+        context = z.mean(dim=-2, keepdim=True)  # z̄ (…, 1, d): its product is taken once per environment
+        first = split_linear(self.net[0], [z, _joined(actions, self.action_scale, extra), context])
+        return _rest(self.net, first).squeeze(-1)

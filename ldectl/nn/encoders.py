@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ldectl.nn.mlp import mlp
+from ldectl.nn.stacked import Dense, is_stacked
 from ldectl.sim.types import NEIGHBOUR_DIM, OBSTACLE_DIM, SELF_DIM, Observation
 
 LEAKY_SLOPE = 0.2  # negative slope of the attention logits' LeakyReLU (the usual GAT value, ours)
@@ -73,6 +74,26 @@ def _masked(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(mask.unsqueeze(-1), values, torch.zeros((), dtype=values.dtype, device=values.device))
 
 
+def _members(parameter: torch.Tensor, plain_dims: int) -> int | None:
+    """G when ``parameter`` is stacked (see :mod:`ldectl.nn.stacked`), None when plain."""
+    return parameter.shape[0] if is_stacked(parameter, plain_dims) else None
+
+
+def _contiguous_grad(t: torch.Tensor) -> torch.Tensor:
+    """Make the gradient that reaches ``t`` contiguous (when one will): the CPU kernels of the
+    element-wise backward passes run many times slower on a permuted gradient than on a contiguous one."""
+    if t.requires_grad:
+        t.register_hook(torch.Tensor.contiguous)
+    return t
+
+
+def _grouped(x: torch.Tensor, g: int | None, keep: int) -> torch.Tensor:
+    """``x`` as (G, rows, *last ``keep`` dims): the member dimension first (1 for a plain module), the rest flattened."""
+    lead = x.shape[: x.dim() - keep]
+    rows = math.prod(lead[1:]) if g is not None else math.prod(lead)
+    return x.reshape(g or 1, rows, *x.shape[x.dim() - keep:])
+
+
 class GraphAttentionLayer(nn.Module):
     """One multi-head graph-attention layer (paper eq. 8–9) on small dense graphs.
 
@@ -81,15 +102,29 @@ class GraphAttentionLayer(nn.Module):
     α_jk = softmax_k LeakyReLU(aᵀ[W h_j ‖ W h_k]). The score splits into a
     receiver and a sender part, so the (T × T) logits cost one broadcast add.
 
-    ``forward(h (S, T, in_dim), node_mask (S, T) bool) -> (S, T, heads·head_dim)``.
-    Each graph needs at least one valid node (the caller's self node); rows of
-    invalid nodes are computed but meaningless and never influence valid ones.
+    ``attend(x (G, T, S, in_dim), node_mask (G, T, S) bool) -> (G, S, H, T, D)``
+    works node-major: the member dimension first (G = 1 for a plain layer),
+    then node t of every one of the S graphs. ``forward(h (S, T, in_dim),
+    node_mask (S, T)) -> (S, T, H·D)`` (with a leading G when stacked) is the
+    same layer on graph-major tensors. Each graph needs at least one valid
+    node (the caller's self node); rows of invalid nodes are computed but
+    meaningless and never influence valid ones.
+
+    Layout and cost (ours; the function is the paper's). Node-major input
+    makes the projection W h + b one product whose rows are already the
+    (node, graph) order the aggregation reads, and puts the senders first in
+    the logits (T_k, …, T_j): the softmax over senders then runs over whole
+    planes, about five times faster on a CPU than over a short inner axis.
+    The layer bias rides on the projection: Σ_k α_jk (W h_k + b) =
+    Σ_k α_jk W h_k + b because the α_jk sum to one. The scores are read from h
+    through the folded rows aᵀW, and an invalid sender's score is −∞ before
+    the logits are formed, so no mask pass over them is needed.
     """
 
     def __init__(self, in_dim: int, head_dim: int, heads: int) -> None:
         super().__init__()
         self.heads, self.head_dim = heads, head_dim
-        self.linear = nn.Linear(in_dim, heads * head_dim, bias=False)
+        self.linear = Dense(in_dim, heads * head_dim, bias=False)
         self.att_receiver = nn.Parameter(torch.empty(heads, 1, head_dim))  # a's first half, one row per head
         self.att_sender = nn.Parameter(torch.empty(heads, 1, head_dim))  # a's second half
         self.bias = nn.Parameter(torch.zeros(heads * head_dim))
@@ -100,27 +135,45 @@ class GraphAttentionLayer(nn.Module):
     def out_dim(self) -> int:
         return self.heads * self.head_dim
 
-    def _score_matrix(self) -> torch.Tensor:
-        """(2H, H·D): one matmul gives every head's receiver and sender score of every node."""
-        return torch.cat([torch.block_diag(*self.att_receiver), torch.block_diag(*self.att_sender)], dim=0)
+    def _grouped_params(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """W (G, H·D, in), b (G, 1, H·D) and the score rows aᵀW (G, 2H, in): receivers, then senders."""
+        h, d = self.heads, self.head_dim
+        weight = self.linear.weight if self.linear.weight.dim() == 3 else self.linear.weight.unsqueeze(0)
+        g = weight.shape[0]
+        bias = self.bias.view(g, 1, h * d)
+        halves = torch.stack([self.att_receiver, self.att_sender], dim=-4).view(g, 2, h, 1, d)
+        score_rows = (halves * weight.view(g, 1, h, d, -1).transpose(-1, -2)).sum(-1)  # (G, 2, H, in)
+        return weight, bias, score_rows.view(g, 2 * h, -1)
+
+    def attend(self, x: torch.Tensor, node_mask: torch.Tensor, receivers: slice | None = None) -> torch.Tensor:
+        """``x (G, T, S, in)``, ``node_mask (G, T, S)`` → ``(G, S, H, T′, D)``, the output of the receivers
+        ``receivers`` selects (all T by default): a final layer computes only the nodes it pools."""
+        g, t, s, in_dim = x.shape
+        heads, d = self.heads, self.head_dim
+        weight, bias, score_rows = self._grouped_params()
+        rows = x.reshape(g, t * s, in_dim)
+        projected = torch.baddbmm(bias, rows, weight.transpose(1, 2)).view(g, t, s * heads, d)  # W h + b
+        scores = torch.bmm(rows, score_rows.transpose(1, 2)).view(g, t, s, 2, heads)
+        receiver = scores[:, :, :, 0].permute(0, 2, 3, 1)  # (G, S, H, T_j)
+        if receivers is not None:
+            receiver = receiver[..., receivers]
+        sender = scores[:, :, :, 1].masked_fill(~node_mask.unsqueeze(-1), float("-inf"))  # (G, T_k, S, H)
+        logits = F.leaky_relu(sender.unsqueeze(-1) + receiver.unsqueeze(1), LEAKY_SLOPE)  # (G, T_k, S, H, T_j)
+        alpha = torch.softmax(logits, dim=1)  # α_jk, normalised over senders k
+        tj = alpha.shape[-1]
+        _contiguous_grad(alpha)
+        # one grouped product per member: (S·H graphs-heads) × [α_·jᵀ (T_j × T_k) · values (T_k × D)]
+        pairs = zip(alpha.unbind(0), projected.unbind(0), strict=True) if g > 1 else [(alpha.squeeze(0), projected.squeeze(0))]
+        outs = [torch.bmm(a.view(t, s * heads, tj).permute(1, 2, 0), v.transpose(0, 1)) for a, v in pairs]
+        out = outs[0].unsqueeze(0) if g == 1 else torch.stack(outs)
+        return F.elu(out.view(g, s, heads, tj, d))
 
     def forward(self, h: torch.Tensor, node_mask: torch.Tensor) -> torch.Tensor:
-        s, t, _ = h.shape
-        wh = self.linear(h)  # (S, T, H·D)
-        receiver, sender = (wh @ self._score_matrix().T).transpose(1, 2).split(self.heads, dim=1)  # (S, H, T) each
-        # Logits are laid out (S, H, T_k, T_j), senders first: CPU softmax over a
-        # short non-last axis vectorises along the last one and is ~1.5x faster.
-        logits = F.leaky_relu(sender.unsqueeze(-1) + receiver.unsqueeze(-2), LEAKY_SLOPE)
-        logits = logits.masked_fill(~node_mask[:, None, :, None], float("-inf"))
-        alpha = torch.softmax(logits, dim=-2)  # α_jk, normalised over senders k
-        values = wh.view(s, t, self.heads, self.head_dim).transpose(1, 2).contiguous()  # (S, H, T, D)
-        out = alpha.transpose(-1, -2) @ values  # (S, H, T_j, D)
-        if out.requires_grad and out.device.type == "cpu":
-            # CPU bmm loops over the batch one tiny matrix at a time when the
-            # incoming gradient is strided (it is, after the transpose below);
-            # a contiguous gradient takes the batched kernel, about 3x faster.
-            out.register_hook(torch.Tensor.contiguous)
-        return F.elu(out.transpose(1, 2).reshape(s, t, self.out_dim) + self.bias)
+        g = _members(self.bias, 1)
+        lead, t = h.shape[:-2], h.shape[-2]
+        x = _grouped(h, g, 2).transpose(1, 2).contiguous()
+        out = self.attend(x, _grouped(node_mask, g, 1).transpose(1, 2))
+        return out.transpose(-2, -3).reshape(*lead, t, self.out_dim)
 
 
 class NeighbourGAT(nn.Module):
@@ -138,7 +191,8 @@ class NeighbourGAT(nn.Module):
     neighbour gets zeros, and its own state reaches z_i through the self
     encoder. Attention costs B·N·heads·(K+1)² logits per layer.
 
-    ``forward(self_velocity (B, N, 3), neighbours (B, N, K, 6), mask (B, N, K)) -> (B, N, out_dim)``.
+    ``forward(self_velocity (B, N, 3), neighbours (B, N, K, 6), mask (B, N, K)) -> (B, N, out_dim)``
+    (each with a leading G when stacked).
     """
 
     def __init__(self, width: int, layers: int, heads: int) -> None:
@@ -149,17 +203,24 @@ class NeighbourGAT(nn.Module):
         self.out_dim = heads * head_dim
 
     def forward(self, self_velocity: torch.Tensor, neighbours: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        b, n, k, f = neighbours.shape
+        g = _members(self.layers[0].bias, 1)
+        lead = mask.shape[:-1]
         self_node = torch.cat([torch.zeros_like(self_velocity), self_velocity], dim=-1)
-        nodes = torch.cat([self_node.unsqueeze(2), _masked(neighbours, mask)], dim=2).reshape(b * n, k + 1, f)
-        present = torch.ones((b, n, 1), dtype=torch.bool, device=mask.device)
-        node_mask = torch.cat([present, mask], dim=2).reshape(b * n, k + 1)
-        h = nodes
-        for layer in self.layers:
-            h = layer(h, node_mask)
-        h = h.view(b, n, k + 1, self.out_dim)[:, :, 1:]
-        count = mask.sum(-1, keepdim=True).clamp_min(1).to(h.dtype)
-        return _masked(h, mask).sum(2) / count
+        nodes = torch.cat([self_node.unsqueeze(-2), _masked(neighbours, mask)], dim=-2)
+        node_mask = torch.cat([torch.ones((*lead, 1), dtype=torch.bool, device=mask.device), mask], dim=-1)
+        # node-major (G, K+1, S, ·): node t of every star together (see GraphAttentionLayer)
+        x = _grouped(nodes, g, 2).transpose(1, 2).contiguous()
+        node_mask = _grouped(node_mask, g, 1).transpose(1, 2)
+        *inner, last = self.layers
+        for layer in inner:
+            out = _contiguous_grad(layer.attend(x, node_mask))  # (G, S, H, K+1, D)
+            x = out.permute(0, 3, 1, 2, 4).reshape(*x.shape[:3], self.out_dim)
+        out = last.attend(x, node_mask, receivers=slice(1, None))  # (G, S, H, K, D): the neighbour nodes only
+        # mean over the neighbours: masked rows summed (a 0/1 product is exact), over their count
+        count = mask.sum(-1, keepdim=True).clamp_min(1).to(out.dtype)
+        present = node_mask[:, 1:].transpose(1, 2)[:, :, None, :, None].to(out.dtype)
+        pooled = (out * present).sum(-2) / _grouped(count, g, 1).unsqueeze(-1)
+        return pooled.reshape(*lead, self.out_dim)
 
 
 class ObstacleEncoder(nn.Module):
@@ -170,7 +231,7 @@ class ObstacleEncoder(nn.Module):
     obstacles), so the nearest or fastest-closing obstacle can dominate. A
     drone that sees no obstacle gets zeros.
 
-    ``forward(obstacles (B, N, M, 7), mask (B, N, M)) -> (B, N, out_dim)``.
+    ``forward(obstacles (B, N, M, 7), mask (B, N, M)) -> (B, N, out_dim)`` (with a leading G when stacked).
     """
 
     def __init__(self, width: int, heads: int) -> None:
@@ -178,19 +239,18 @@ class ObstacleEncoder(nn.Module):
         self.heads, self.head_dim = heads, math.ceil(width / heads)
         self.out_dim = self.heads * self.head_dim
         self.token = mlp(OBSTACLE_DIM, [self.out_dim], self.out_dim, activate_output=True)
-        self.score = nn.Linear(self.out_dim, heads)
+        self.score = Dense(self.out_dim, heads)
 
     def forward(self, obstacles: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        b, n, m, _ = obstacles.shape
-        tokens = self.token(_masked(obstacles, mask))  # (B, N, M, W)
-        seen = mask.any(-1, keepdim=True)  # (B, N, 1)
+        tokens = self.token(_masked(obstacles, mask))  # (…, M, W)
+        seen = mask.any(-1, keepdim=True)  # (…, 1)
         # A drone with no obstacle softmaxes over its (zeroed) padding instead of
         # over nothing, which would give NaN; its result is replaced by zeros.
         keys = mask | ~seen
         logits = self.score(tokens).masked_fill(~keys.unsqueeze(-1), float("-inf"))
-        weights = torch.softmax(logits, dim=2)  # (B, N, M, H)
-        values = tokens.view(b, n, m, self.heads, self.head_dim)
-        pooled = (weights.unsqueeze(-1) * values).sum(2).reshape(b, n, self.out_dim)
+        weights = torch.softmax(logits, dim=-2)  # (…, M, H)
+        values = tokens.unflatten(-1, (self.heads, self.head_dim))
+        pooled = (weights.unsqueeze(-1) * values).sum(-3).flatten(-2)
         return torch.where(seen, pooled, torch.zeros((), dtype=pooled.dtype, device=pooled.device))
 
 
@@ -229,7 +289,7 @@ class GATEncoder(nn.Module):
         self.neighbour_encoder = NeighbourGAT(width, layers, heads)
         self.obstacle_encoder = ObstacleEncoder(width, heads)
         parts = self.self_encoder.out_dim + self.neighbour_encoder.out_dim + self.obstacle_encoder.out_dim
-        self.join = nn.Linear(parts, embed_dim)
+        self.join = Dense(parts, embed_dim)
         self.embed_dim = embed_dim
 
     def forward(self, obs: Observation) -> torch.Tensor:
@@ -243,16 +303,15 @@ class GATEncoder(nn.Module):
 
 
 def _fit_slots(values: torch.Tensor, mask: torch.Tensor, slots: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pad ``values (B, N, S, F)`` / ``mask (B, N, S)`` with empty slots, or keep the first ``slots``.
+    """Pad ``values (…, S, F)`` / ``mask (…, S)`` with empty slots, or keep the first ``slots``.
 
     Slots are sorted nearest first, so truncation keeps the nearest entries.
     """
-    have = values.shape[2]
+    have = values.shape[-2]
     if have >= slots:
-        return values[:, :, :slots], mask[:, :, :slots]
-    b, n, _, f = values.shape
-    values = torch.cat([values, values.new_zeros((b, n, slots - have, f))], dim=2)
-    mask = torch.cat([mask, mask.new_zeros((b, n, slots - have))], dim=2)
+        return values[..., :slots, :], mask[..., :slots]
+    values = torch.cat([values, values.new_zeros((*values.shape[:-2], slots - have, values.shape[-1]))], dim=-2)
+    mask = torch.cat([mask, mask.new_zeros((*mask.shape[:-1], slots - have))], dim=-1)
     return values, mask
 
 
@@ -287,9 +346,9 @@ class MLPEncoder(nn.Module):
         flat = torch.cat(
             [
                 compress_self_features(obs.self_features, self.own_velocity, self.fine_gain),
-                _masked(neighbours, neighbour_mask).flatten(2),
+                _masked(neighbours, neighbour_mask).flatten(-2),
                 neighbour_mask.to(dtype),
-                _masked(obstacles, obstacle_mask).flatten(2),
+                _masked(obstacles, obstacle_mask).flatten(-2),
                 obstacle_mask.to(dtype),
             ],
             dim=-1,

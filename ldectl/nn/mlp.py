@@ -6,18 +6,20 @@ from collections.abc import Sequence
 
 from torch import nn
 
+from ldectl.nn.stacked import Dense
+
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, *, activate_output: bool = False) -> nn.Sequential:
-    """Linear layers ``in_dim → hidden… → out_dim`` with ReLU between them.
+    """Linear layers ``in_dim → hidden… → out_dim`` with ReLU between them (:class:`Dense`, so it also runs stacked).
 
     The output layer is linear unless ``activate_output`` (then a ReLU follows it too).
     """
     layers: list[nn.Module] = []
     width = in_dim
     for h in hidden:
-        layers += [nn.Linear(width, h), nn.ReLU()]
+        layers += [Dense(width, h), nn.ReLU()]
         width = h
-    layers.append(nn.Linear(width, out_dim))
+    layers.append(Dense(width, out_dim))
     if activate_output:
         layers.append(nn.ReLU())
     return nn.Sequential(*layers)

@@ -23,7 +23,8 @@ while a training run goes on (:class:`ThreadGovernor`, every
 fewer threads when other jobs arrive and takes them back when they leave.
 Float results may depend on the thread count (parallel reductions split
 their sums), so a run records the count it started with; pin it for
-bit-identical reruns.
+bit-identical reruns. :func:`prepare_process` applies the policy and the
+allocator settings of :mod:`ldectl.sim.allocator` in one call.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from pathlib import Path
 import torch
 
 from ldectl.errors import UsageError
+from ldectl.sim.allocator import keep_freed_memory
 
 logger = logging.getLogger(__name__)
 
@@ -207,6 +209,14 @@ def apply_threads(requested: int | None = None) -> ThreadChoice:
     choice = choose_threads(requested)
     if torch.get_num_threads() != choice.count:
         torch.set_num_threads(choice.count)
+    return choice
+
+
+def prepare_process(requested: int | None = None) -> ThreadChoice:
+    """Set up a process that computes: the thread count (:func:`apply_threads`) and the allocator
+    (:func:`ldectl.sim.allocator.keep_freed_memory`). Every command that trains, evaluates or benchmarks calls it first."""
+    choice = apply_threads(requested)
+    keep_freed_memory()
     return choice
 
 
