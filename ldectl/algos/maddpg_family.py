@@ -358,7 +358,8 @@ class MaddpgFamily:
         grads = torch.autograd.grad(loss.sum(), params, allow_unused=True)
         norm = clip_members(grads, self.members, self.max_grad_norm)
         for p, g in zip(params, grads, strict=True):
-            p.grad = g
+            # the fused step reads a strided gradient another way than a contiguous one, member results included
+            p.grad = g.contiguous() if g is not None else None
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
         return norm

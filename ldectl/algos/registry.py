@@ -8,7 +8,9 @@ their one home, and every one of them has an entry here.
   :class:`AlgorithmEntry` of a learner builder
   ``build(algo_spec, drone_spec, observation_spec, num_agents, device, *, seed, dt)``
   and a policy builder ``build_policy(algo_spec, drone_spec, observation_spec, device)``
-  (the network an evaluation restores from a checkpoint).
+  (the network an evaluation restores from a checkpoint); families that train
+  several seeds in one process also give ``build_group(…, *, seeds, dt)``, a
+  learner whose networks are stacked over the seeds (``ldectl train --seeds``).
 - ``CONTROLLERS``: non-learning controllers (``straight``, ``apf``), each built
   by ``factory(scenario) -> policy``; the dict lives in
   :mod:`ldectl.algos.controllers` and is re-exported here so both kinds of
@@ -27,7 +29,7 @@ from torch import nn
 
 from ldectl.algos.controllers import CONTROLLERS
 from ldectl.algos.learner import Learner
-from ldectl.algos.maddpg_family import build_maddpg_family, build_policy
+from ldectl.algos.maddpg_family import build_maddpg_family, build_maddpg_group, build_policy
 from ldectl.specs.experiment import ALGORITHM_NAMES
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
@@ -39,9 +41,12 @@ class AlgorithmEntry:
     build: Callable[..., Learner]
     build_policy: Callable[..., nn.Module]
     loop: str  # a key of ldectl.training.run.LOOPS
+    build_group: Callable[..., Any] | None = None  # G seeds stacked; None: `--seeds` trains them one by one
 
 
-_MADDPG_FAMILY = AlgorithmEntry(build=build_maddpg_family, build_policy=build_policy, loop="off-policy")
+_MADDPG_FAMILY = AlgorithmEntry(
+    build=build_maddpg_family, build_policy=build_policy, loop="off-policy", build_group=build_maddpg_group
+)
 
 ALGORITHMS: dict[str, AlgorithmEntry] = {
     "lde-maddpg": _MADDPG_FAMILY,

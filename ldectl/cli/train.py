@@ -1,5 +1,9 @@
 """`ldectl train`: build the experiment from a config and flags, train it into the registry.
 
+``--seeds 0-4`` trains one run per seed in this process (a seed group, see
+:mod:`ldectl.training.group_run`); ``--resume`` takes a run id, a group id or
+a comma-separated list of run ids to continue together.
+
 SIGINT and SIGTERM ask the trainer to stop after the current iteration; it
 writes a checkpoint, the run is marked ``interrupted`` and the command exits
 130. A second signal stops at once (still exit 130, without a checkpoint).
@@ -79,6 +83,11 @@ def train_command(
     formation: Annotated[str | None, typer.Option("--formation", help="Shipped formation name or YAML path.")] = None,
     algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
     seed: Annotated[int | None, typer.Option("--seed", min=0, help="Experiment seed.")] = None,
+    seeds: Annotated[
+        str | None,
+        typer.Option("--seeds", show_default=False,
+                     help="Train several seeds in one process, each its own run: 0-4, 0,3,7 or 0-2,9."),
+    ] = None,
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Budget in frames (with --resume: the new total).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", min=1, help="Budget in finished episodes.")] = None,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu or cuda.")] = None,
@@ -86,7 +95,10 @@ def train_command(
     registry: RegistryOption = None,
     name: Annotated[str | None, typer.Option("--name", help="Label for the run ([A-Za-z0-9._-], not a path).")] = None,
     preset: Annotated[str | None, typer.Option("--preset", help="Named hyperparameter set: paper (table 2).")] = None,
-    resume: Annotated[str | None, typer.Option("--resume", help="Continue this run exactly where it stopped.")] = None,
+    resume: Annotated[
+        str | None,
+        typer.Option("--resume", help="Continue this run (or group-… id, or RUN,RUN,…: together) exactly where it stopped."),
+    ] = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
 ) -> None:
@@ -96,12 +108,17 @@ def train_command(
     from ldectl.specs.experiment import BudgetSpec
     from ldectl.specs.resolve import TrainOverrides, resolve_experiment
     from ldectl.store.registry import Registry
+    from ldectl.training.group_run import GROUP_PREFIX, resume_group, train_group
     from ldectl.training.run import train
+    from ldectl.training.seeds import parse_seed_list
 
     app_state = state(ctx)
     with errors_to_exit(ctx):
         if steps is not None and episodes is not None:
             raise UsageError("--steps and --episodes both given", "train", "give one budget")
+        if seeds is not None and (seed is not None or resume is not None):
+            raise UsageError(f"--seeds with {'--seed' if seed is not None else '--resume'}", "train",
+                             "give --seeds alone (a group resumes by its group id)")
         budget = BudgetSpec(steps=steps) if steps else BudgetSpec(episodes=episodes) if episodes else None
         thread_choice = prepare_process(threads)
         if resume is not None:
@@ -118,19 +135,34 @@ def train_command(
             spec = resolve_experiment(config, overrides)
             budget = None  # already in the spec
         observer = RichProgress(app_state.err) if app_state.progress_enabled(json_output, quiet) else None
+        runs = Registry(registry)
         with stop_on_signals() as received:
-            result = train(spec, registry=Registry(registry), resume=resume, budget=budget, device=device,
-                           observer=observer, should_stop=lambda: bool(received), threads=thread_choice)
+            common = dict(device=device, observer=observer, should_stop=lambda: bool(received), threads=thread_choice)
+            if seeds is not None:
+                result: Any = train_group(spec, parse_seed_list(seeds), registry=runs, **common)
+            elif resume is not None and ("," in resume or resume.startswith(GROUP_PREFIX)):
+                result = resume_group([r for r in resume.split(",") if r], registry=runs, budget=budget, **common)
+            else:
+                result = train(spec, registry=runs, resume=resume, budget=budget, **common)
     if json_output:
         emit_json(result.to_json())
     elif not quiet:
-        best = f"{result.best_score:+.3f}" if result.best_score is not None else "-"
-        app_state.err.print(f"run {result.run_id} {result.status}: {result.frames} frames, {result.episodes} episodes, "
-                            f"best score {best}")
-        app_state.out.print(result.run_id)
+        _report(app_state, result.runs if hasattr(result, "runs") else [result])
     if result.status == "interrupted":
-        raise fail(f"interrupted: run {result.run_id} checkpointed at frame {result.frames}: "
-                   f"continue with `ldectl train --resume {result.run_id}`", ExitCode.INTERRUPTED)
+        what, again = (f"group {result.group_id}", result.group_id) if hasattr(result, "group_id") else (
+            f"run {result.run_id}", result.run_id)
+        frames = max(r.frames for r in result.runs) if hasattr(result, "runs") else result.frames
+        raise fail(f"interrupted: {what} checkpointed at frame {frames}: continue with `ldectl train --resume {again}`",
+                   ExitCode.INTERRUPTED)
+
+
+def _report(app_state: Any, results: list[Any]) -> None:
+    """One summary line per run on stderr, the run ids on stdout."""
+    for r in results:
+        best = f"{r.best_score:+.3f}" if r.best_score is not None else "-"
+        app_state.err.print(f"run {r.run_id} (seed {r.seed}) {r.status}: {r.frames} frames, {r.episodes} episodes, "
+                            f"best score {best}")
+        app_state.out.print(r.run_id)
 
 
 def register(app: typer.Typer) -> None:

@@ -136,14 +136,19 @@ class GraphAttentionLayer(nn.Module):
         return self.heads * self.head_dim
 
     def _grouped_params(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """W (G, H·D, in), b (G, 1, H·D) and the score rows aᵀW (G, 2H, in): receivers, then senders."""
+        """W (G, H·D, in), b (G, 1, H·D) and the score rows aᵀW (G, 2H, in): receivers, then senders.
+
+        aᵀW is the product of each half of a, laid out block-diagonally (G, 2H, H·D), with W: grouped products
+        and an indexed write only, no reduction, so that a member's gradient does not depend on G."""
         h, d = self.heads, self.head_dim
         weight = self.linear.weight if self.linear.weight.dim() == 3 else self.linear.weight.unsqueeze(0)
         g = weight.shape[0]
         bias = self.bias.view(g, 1, h * d)
-        halves = torch.stack([self.att_receiver, self.att_sender], dim=-4).view(g, 2, h, 1, d)
-        score_rows = (halves * weight.view(g, 1, h, d, -1).transpose(-1, -2)).sum(-1)  # (G, 2, H, in)
-        return weight, bias, score_rows.view(g, 2 * h, -1)
+        halves = torch.stack([self.att_receiver, self.att_sender], dim=-4).view(g, 2, h, d)
+        blocks = halves.new_zeros(g, 2, h, h, d)
+        heads = torch.arange(h, device=halves.device)
+        blocks[:, :, heads, heads] = halves
+        return weight, bias, torch.bmm(blocks.view(g, 2 * h, h * d), weight)
 
     def attend(self, x: torch.Tensor, node_mask: torch.Tensor, receivers: slice | None = None) -> torch.Tensor:
         """``x (G, T, S, in)``, ``node_mask (G, T, S)`` → ``(G, S, H, T′, D)``, the output of the receivers

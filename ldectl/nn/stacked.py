@@ -59,6 +59,11 @@ def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = No
     if weight.dim() == 2:
         return F.linear(x, weight, bias)
     g, out_dim, in_dim = weight.shape
+    if out_dim == 1 or in_dim == 1:
+        # A product with a unit dimension takes another kernel for one batch than for several (a matrix-vector
+        # product), so its results would depend on G; member by member it is each member's plain layer.
+        parts = [F.linear(x[m], weight[m], bias[m] if bias is not None else None) for m in range(g)]
+        return parts[0].unsqueeze(0) if g == 1 else torch.stack(parts)
     rows = x.reshape(g, -1, in_dim)
     if bias is None:
         y = torch.bmm(rows, weight.transpose(1, 2))

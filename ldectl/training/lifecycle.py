@@ -109,13 +109,26 @@ class TrainObserver(Protocol):
     def stop(self) -> None: ...
 
 
+@dataclass(frozen=True)
+class MemberParts:
+    """What a member of a seed group borrows from its group instead of building (see :mod:`ldectl.training.group`):
+    its slice of the group's world, its view of the stacked learner, and its slice of the world's tape."""
+
+    world: Any
+    algo: Any
+    tape: Any
+
+
 class TrainingLoop:
     """World, learner, generators and counters of one training run, and its lifecycle.
 
     ``spec`` is resolved inline here if it is not already. ``run`` (optional)
     receives metrics records and checkpoints; without it, records collect in
     :attr:`records` and nothing is written. ``budget`` overrides
-    ``spec.budget`` (a resumed run's new total).
+    ``spec.budget`` (a resumed run's new total). ``parts`` makes the loop a
+    member of a seed group: it then keeps its own counters, generators,
+    records, evaluations and checkpoints, and borrows the world and the
+    learner (the group steps and updates them for all its members).
     """
 
     streams: dict[str, int] = {}  # named torch generators of the loop: name → stream number (see training.seeds)
@@ -128,6 +141,7 @@ class TrainingLoop:
         device: str | torch.device | None = None,
         budget: BudgetSpec | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        parts: MemberParts | None = None,
     ) -> None:
         spec = inline_specs(spec)
         self.spec = spec
@@ -138,14 +152,17 @@ class TrainingLoop:
         self.clock = clock
         self.device = resolve_device(device or spec.device)
         t = spec.training
-        self.world = World(self.scenario, self.formation, t.num_envs, device=self.device)
-        self.algo = build_algorithm(
-            spec.algorithm, self.scenario.drone, self.scenario.observation, self.world.num_agents, self.device,
-            seed=derive_seed(spec.seed, STREAM_INIT), dt=self.scenario.episode.dt,
-        )
+        if parts is None:
+            self.world: Any = World(self.scenario, self.formation, t.num_envs, device=self.device)
+            self.algo: Any = build_algorithm(
+                spec.algorithm, self.scenario.drone, self.scenario.observation, self.world.num_agents, self.device,
+                seed=derive_seed(spec.seed, STREAM_INIT), dt=self.scenario.episode.dt,
+            )
+            self.tape: Any = WorldTape(self.world)
+        else:
+            self.world, self.algo, self.tape = parts.world, parts.algo, parts.tape
         self.counters = Counters(next_eval=t.eval_every, next_checkpoint=t.checkpoint_every, next_log=t.log_every)
         self.records: list[dict[str, Any]] = []
-        self.tape = WorldTape(self.world)
         self.generators = {
             name: torch.Generator().manual_seed(derive_seed(spec.seed, stream)) for name, stream in self.streams.items()
         }

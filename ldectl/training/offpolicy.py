@@ -25,7 +25,7 @@ from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.store.checkpoint import Checkpoint
 from ldectl.store.registry import Run
 from ldectl.training.exploration import NoiseSchedule, mix_uniform_actions, uniform_actions
-from ldectl.training.lifecycle import TrainingLoop
+from ldectl.training.lifecycle import MemberParts, TrainingLoop
 from ldectl.training.replay import ReplayBuffer
 from ldectl.training.replay_store import ReplaySegments
 from ldectl.training.seeds import STREAM_EXPLORE, STREAM_REPLAY
@@ -50,8 +50,9 @@ class OffPolicyTrainer(TrainingLoop):
         budget: BudgetSpec | None = None,
         replay_capacity: int | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        parts: MemberParts | None = None,
     ) -> None:
-        super().__init__(spec, run=run, device=device, budget=budget, clock=clock)
+        super().__init__(spec, run=run, device=device, budget=budget, clock=clock, parts=parts)
         obs_spec = self.scenario.observation
         self.replay_capacity = replay_capacity or budget_capacity(self.spec, self.budget, self.world.max_steps)
         self.replay = ReplayBuffer(

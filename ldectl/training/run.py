@@ -12,7 +12,7 @@ from ldectl.sim.threads import ThreadChoice, current_choice
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import spec_label, to_yaml
 from ldectl.specs.resolve import inline_specs, spec_from_text
-from ldectl.store.checkpoint import load_checkpoint
+from ldectl.store.checkpoint import Checkpoint, load_checkpoint
 from ldectl.store.registry import Registry, Run
 from ldectl.training.lifecycle import TrainingLoop, TrainObserver
 from ldectl.training.offpolicy import OffPolicyTrainer
@@ -85,24 +85,45 @@ def train(
         if spec is None:
             raise ValueError("pass the experiment spec to train")
         spec = inline_specs(spec)
-        run = registry.new_run(
-            spec_text=to_yaml(spec), name=spec.name, algo=spec.algorithm.kind,
-            scenario=spec_label(spec.scenario), formation=spec_label(spec.formation), seed=spec.seed,
-        )
+        run = new_run_for(registry, spec)
         trainer = loop_for(spec)(spec, run=run, device=device, budget=budget)
         trainer.begin()
+    mark_running(run, trainer, threads)
+    try:
+        status = trainer.train(should_stop=should_stop, observer=observer, threads=threads)
+    except BaseException:
+        mark_failed(run, trainer)
+        raise
+    return finish_run(run, trainer, status)
+
+
+def new_run_for(registry: Registry, spec: ExperimentSpec, **extra: Any) -> Run:
+    """A new run of ``registry`` for the inline ``spec`` (``extra``: more manifest fields)."""
+    run = registry.new_run(
+        spec_text=to_yaml(spec), name=spec.name, algo=spec.algorithm.kind,
+        scenario=spec_label(spec.scenario), formation=spec_label(spec.formation), seed=spec.seed,
+    )
+    if extra:
+        run.update_manifest(**extra)
+    return run
+
+
+def mark_running(run: Run, trainer: TrainingLoop, threads: ThreadChoice) -> None:
     run.update_manifest(
         status="running", budget=trainer.budget.model_dump(mode="json"), device=str(trainer.device),
         num_envs=trainer.spec.training.num_envs, threads=threads.count, threads_source=threads.source,
     )
+
+
+def mark_failed(run: Run, trainer: TrainingLoop) -> None:
     try:
-        status = trainer.train(should_stop=should_stop, observer=observer, threads=threads)
-    except BaseException:
-        try:
-            run.update_manifest(status="failed", step=trainer.counters.frames)
-        except Exception:  # the original error matters more than a manifest we cannot write
-            logger.exception("cannot mark run %s failed", run.id)
-        raise
+        run.update_manifest(status="failed", step=trainer.counters.frames)
+    except Exception:  # the original error matters more than a manifest we cannot write
+        logger.exception("cannot mark run %s failed", run.id)
+
+
+def finish_run(run: Run, trainer: TrainingLoop, status: str) -> TrainResult:
+    """Record how ``trainer`` ended in ``run``'s manifest; the result `train --json` prints."""
     c = trainer.counters
     manifest = run.update_manifest(
         status=status, frames=c.frames, episodes=c.episodes, updates=c.updates, wall_s=round(trainer.elapsed(), 3),
@@ -117,23 +138,36 @@ def train(
     )
 
 
-def _resumed(run: Run, *, budget: BudgetSpec | None, device: str | None) -> TrainingLoop:
+def resume_point(run: Run) -> tuple[ExperimentSpec, Checkpoint | None]:
+    """A run's own spec and its last recorded checkpoint (None: it stopped before its first)."""
     spec = spec_from_text(run.spec_text(), str(run.dir / "spec.yaml"))
-    loop = loop_for(spec)
     run.discard_unrecorded_checkpoints()
     pointers = run.refresh().get("checkpoints") or {}
-    if not pointers.get("last"):  # stopped before its first checkpoint: start again from scratch
+    if not pointers.get("last"):
+        return spec, None
+    return spec, load_checkpoint(run.resolve_checkpoint("last"), device="cpu")
+
+
+def stored_budget(spec: ExperimentSpec, checkpoint: Checkpoint) -> BudgetSpec:
+    return BudgetSpec.model_validate(checkpoint.json_blobs.get("budget") or spec.budget.model_dump())
+
+
+def mark_resumed(run: Run, frames: int) -> None:
+    """Records past the checkpoint come from a crash after it; readers drop them at this marker."""
+    if any(int(r.get("frames", 0)) > frames for r in run.read_metrics()):
+        run.append_metrics({"kind": "resume", "frames": frames})
+
+
+def _resumed(run: Run, *, budget: BudgetSpec | None, device: str | None) -> TrainingLoop:
+    spec, checkpoint = resume_point(run)
+    loop = loop_for(spec)
+    if checkpoint is None:  # stopped before its first checkpoint: start again from scratch
         trainer = loop(spec, run=run, device=device, budget=budget)
         trainer.discard_persistent()
         trainer.begin()
-        frames = 0
     else:
-        checkpoint = load_checkpoint(run.resolve_checkpoint("last"), device="cpu")
-        stored = BudgetSpec.model_validate(checkpoint.json_blobs.get("budget") or spec.budget.model_dump())
-        trainer = loop(spec, run=run, device=device, budget=budget or stored, **loop.resume_options(checkpoint))
+        trainer = loop(spec, run=run, device=device, budget=budget or stored_budget(spec, checkpoint),
+                       **loop.resume_options(checkpoint))
         trainer.load_state(checkpoint)
-        frames = trainer.counters.frames
-    # Records past the checkpoint come from a crash after it; readers drop them at this marker.
-    if any(int(r.get("frames", 0)) > frames for r in run.read_metrics()):
-        run.append_metrics({"kind": "resume", "frames": frames})
+    mark_resumed(run, trainer.counters.frames)
     return trainer
