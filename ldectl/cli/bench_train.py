@@ -13,6 +13,8 @@ from rich.table import Table
 
 from ldectl.cli.common import JsonOption, ThreadsOption, emit_json, errors_to_exit, state
 
+SGEMM = (4608, 256, 256)  # shown in the caption; the measurement's own constant is ldectl.training.bench.SGEMM_SHAPE
+
 
 def bench_train_command(
     ctx: typer.Context,
@@ -22,6 +24,10 @@ def bench_train_command(
     updates: Annotated[int, typer.Option("--updates", min=1, help="Updates per --per-frames frames (second figure).")] = 100,
     per_frames: Annotated[int, typer.Option("--per-frames", min=1, help="Frames per --updates updates.")] = 6_000,
     repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed single updates.")] = 10,
+    seeds: Annotated[int, typer.Option("--seeds", min=1, help="Also time a seed group of this many members (> 1).")] = 1,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", min=1, help="Minibatch size [default: the spec's].", show_default=False)
+    ] = None,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu or cuda [default: the spec's].")] = None,
     threads: ThreadsOption = None,
     json_output: JsonOption = False,
@@ -34,7 +40,10 @@ def bench_train_command(
     with errors_to_exit(ctx):
         choice = prepare_process(threads)
         spec = resolve_experiment(config, TrainOverrides(algo=algo))
-        figures = bench_train(spec, frames=frames, updates=updates, per_frames=per_frames, update_repeats=repeats, device=device)
+        if batch_size is not None:
+            spec = spec.model_copy(update={"algorithm": spec.algorithm.model_copy(update={"batch_size": batch_size})})
+        figures = bench_train(spec, frames=frames, updates=updates, per_frames=per_frames, update_repeats=repeats,
+                              seeds=seeds, device=device)
         figures["threads_source"] = choice.source
     if json_output:
         emit_json(figures)
@@ -45,12 +54,20 @@ def bench_train_command(
 def _table(f: dict[str, Any]) -> Table:
     title = (f"training loop: {f['algo']} on {f['scenario']} / {f['formation']}, B={f['num_envs']}, N={f['num_agents']}, "
              f"batch {f['batch_size']}, {f['device']}, {f['threads']} threads")
-    table = Table("measurement", "updates/frame", "frames/s", "updates/s", title=title)
-    for label, key in (("spec's ratio", "default_ratio"), ("given ratio", "given_ratio")):
-        row = f[key]
-        table.add_row(label, f"{row['updates_per_frame']:.4g}", f"{row['frames_per_s']:,.0f}", f"{row['updates_per_s']:,.2f}")
+    table = Table("measurement", "updates/frame", "frames/s", "frames/s per seed", "updates/s", title=title)
+    rows = [("spec's ratio", f["default_ratio"]), ("given ratio", f["given_ratio"])]
+    if f.get("seed_group"):
+        rows.append((f"{f['seed_group']['seeds']} seeds, spec's ratio", f["seed_group"]))
+    for label, row in rows:
+        table.add_row(label, f"{row['updates_per_frame']:.4g}", f"{row['frames_per_s']:,.0f}",
+                      f"{row['per_seed_frames_per_s']:,.0f}", f"{row['updates_per_s']:,.2f}")
     u = f["update"]
-    table.add_row(f"one update (batch {u['batch_size']}, N={u['num_agents']})", "-", "-", f"{1000.0 / u['update_ms']:,.2f}")
+    table.add_row(f"one update (batch {u['batch_size']}, N={u['num_agents']}): {u['fastest_update_ms']:.1f} ms", "-", "-",
+                  "-", f"{1000.0 / u['update_ms']:,.2f}")
+    split = ", ".join(f"{part} {ms:.1f}" for part, ms in u["split_ms"].items())
+    table.caption = (f"update parts (ms): {split}; matmuls {u['matmul_gflop']:.2f} GFLOP at "
+                     f"{u['matmul_gflop_per_s']:.0f} GFLOP/s (a {'×'.join(map(str, SGEMM))} sgemm: "
+                     f"{u['sgemm_gflop_per_s']:.0f} GFLOP/s); threads from {f.get('threads_source', '-')}")
     return table
 
 
