@@ -94,6 +94,8 @@ def test_train_json_lists_the_run_and_writes_an_hdf5_checkpoint(trained):
             assert list(f[kind]["frames"][()]) == [r["frames"] for r in of_kind]
             assert list(f[kind]["wall_s"][()]) == [r["wall_s"] for r in of_kind]
     assert not (run_dir / "replay").exists() and payload["warnings"] == []  # finished: no replay left
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["threads"] == 1 and manifest["threads_source"] == "LDECTL_THREADS"  # set in conftest
 
 
 def test_runs_show_and_reindex(trained):

@@ -117,6 +117,14 @@ StepCheckpointOption = Annotated[
     typer.Option("--checkpoint", help="Which checkpoint of a run to fly: best, last, or step_N (an older file listed by "
                                       "`ldectl runs show`, e.g. when last is damaged)."),
 ]
+ThreadsOption = Annotated[
+    int | None,
+    typer.Option(
+        "--threads", min=1, show_default=False,
+        help="Intra-op threads [default: $LDECTL_THREADS, $OMP_NUM_THREADS, $SLURM_CPUS_PER_TASK, else the CPUs "
+             "this process may use that other processes leave free].",
+    ),
+]
 
 
 @dataclass

@@ -16,6 +16,7 @@ from ldectl.cli.common import (
     QuietOption,
     RandomOption,
     RegistryOption,
+    ThreadsOption,
     emit_json,
     errors_to_exit,
     state,
@@ -67,6 +68,7 @@ def compare_command(
     plot: Annotated[Path | None, typer.Option("--plot", help="Write grouped CI bars to this PNG.", show_default=False)] = None,
     checkpoint: CheckpointOption = "best",
     device: DeviceOption = DEFAULT_DEVICE,
+    threads: ThreadsOption = None,
     registry: RegistryOption = None,
     json_output: JsonOption = False,
     quiet: QuietOption = False,
@@ -75,10 +77,12 @@ def compare_command(
     # The comparison library and the tables load scipy.stats: imported when the command runs, not at CLI start-up.
     from ldectl.evaluation.compare import CompareRequest, RunnerBackend, run_compare, validate_metrics
     from ldectl.report.tables import render_compare
+    from ldectl.sim.threads import prepare_process
 
     app_state = state(ctx)
     progress = app_state.err.log if app_state.progress_enabled(json_output, quiet) else None
     with errors_to_exit(ctx):
+        prepare_process(threads)
         metric = validate_metrics(metric)
         if plot is not None:  # fail before the evaluations, not after
             require_matplotlib()

@@ -19,6 +19,7 @@ from ldectl.cli.common import (
     RegistryOption,
     ScenarioOption,
     StepCheckpointOption,
+    ThreadsOption,
     emit_json,
     errors_to_exit,
     state,
@@ -39,6 +40,7 @@ def eval_command(
         typer.Option("--save-trajectories", help="Write every step of every episode to this HDF5 file.", show_default=False),
     ] = None,
     device: DeviceOption = DEFAULT_DEVICE,
+    threads: ThreadsOption = None,
     registry: RegistryOption = None,
     checkpoint: StepCheckpointOption = "best",
     shield: Annotated[
@@ -51,9 +53,11 @@ def eval_command(
 ) -> None:
     """Evaluate a policy: docs/metrics.md metrics with mean, std and 95% bootstrap CI over the episodes."""
     from ldectl.evaluation.policies import evaluate_named
+    from ldectl.sim.threads import prepare_process
 
     app_state = state(ctx)
     with errors_to_exit(ctx), _progress(app_state.err, app_state.progress_enabled(json_output, quiet)) as progress:
+        prepare_process(threads)
         result = evaluate_named(
             name, scenario=scenario, random=random, formation=formation, episodes=episodes, seed=seed,
             device=device, save_trajectories=save_trajectories, progress=progress,

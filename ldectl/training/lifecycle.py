@@ -32,6 +32,7 @@ from ldectl.evaluation.runner import EvalResult, evaluate
 from ldectl.sim import World
 from ldectl.sim.device import resolve_device
 from ldectl.sim.hashing import SEED_MAX
+from ldectl.sim.threads import ThreadChoice, ThreadGovernor
 from ldectl.sim.types import Observation
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import to_yaml
@@ -110,13 +111,26 @@ class TrainObserver(Protocol):
     def stop(self) -> None: ...
 
 
+@dataclass(frozen=True)
+class MemberParts:
+    """What a member of a seed group borrows from its group instead of building (see :mod:`ldectl.training.group`):
+    its slice of the group's world, its view of the stacked learner, and its slice of the world's tape."""
+
+    world: Any
+    algo: Any
+    tape: Any
+
+
 class TrainingLoop:
     """World, learner, generators and counters of one training run, and its lifecycle.
 
     ``spec`` is resolved inline here if it is not already. ``run`` (optional)
     receives metrics records and checkpoints; without it, records collect in
     :attr:`records` and nothing is written. ``budget`` overrides
-    ``spec.budget`` (a resumed run's new total).
+    ``spec.budget`` (a resumed run's new total). ``parts`` makes the loop a
+    member of a seed group: it then keeps its own counters, generators,
+    records, evaluations and checkpoints, and borrows the world and the
+    learner (the group steps and updates them for all its members).
     """
 
     streams: dict[str, int] = {}  # named torch generators of the loop: name → stream number (see training.seeds)
@@ -129,6 +143,7 @@ class TrainingLoop:
         device: str | torch.device | None = None,
         budget: BudgetSpec | None = None,
         clock: Callable[[], float] = time.perf_counter,
+        parts: MemberParts | None = None,
     ) -> None:
         spec = inline_specs(spec)
         self.spec = spec
@@ -139,15 +154,18 @@ class TrainingLoop:
         self.clock = clock
         self.device = resolve_device(device or spec.device)
         t = spec.training
-        self.world = World(self.scenario, self.formation, t.num_envs, device=self.device)
-        self.algo = build_algorithm(
-            spec.algorithm, self.scenario.drone, self.scenario.observation, self.world.num_agents, self.device,
-            seed=derive_seed(spec.seed, STREAM_INIT), dt=self.scenario.episode.dt,
-        )
+        if parts is None:
+            self.world: Any = World(self.scenario, self.formation, t.num_envs, device=self.device)
+            self.algo: Any = build_algorithm(
+                spec.algorithm, self.scenario.drone, self.scenario.observation, self.world.num_agents, self.device,
+                seed=derive_seed(spec.seed, STREAM_INIT), dt=self.scenario.episode.dt,
+            )
+            self.tape: Any = WorldTape(self.world)
+        else:
+            self.world, self.algo, self.tape = parts.world, parts.algo, parts.tape
         self.counters = Counters(next_eval=t.eval_every, next_checkpoint=t.checkpoint_every, next_log=t.log_every)
         self.records: list[dict[str, Any]] = []
         self.notes: list[dict[str, Any]] = []  # how a resumed run differs from an exact continuation: {"kind", "message", ...}
-        self.tape = WorldTape(self.world)
         self.generators = {
             name: torch.Generator().manual_seed(derive_seed(spec.seed, stream)) for name, stream in self.streams.items()
         }
@@ -227,15 +245,20 @@ class TrainingLoop:
             best_score=c.best_score,
         )
 
-    def train(self, *, should_stop: Callable[[], bool] | None = None, observer: TrainObserver | None = None) -> str:
+    def train(
+        self, *, should_stop: Callable[[], bool] | None = None, observer: TrainObserver | None = None,
+        threads: ThreadChoice | None = None,
+    ) -> str:
         """Run until the budget is spent (``"finished"``), ``should_stop()`` (``"interrupted"``) or
         :attr:`on_eval` asks to stop (``"pruned"``).
 
         Either way the state is checkpointed at the end (when a run is attached).
+        An ``auto`` thread choice is re-measured as the loop goes on (:class:`ThreadGovernor`).
         """
         if self._obs is None:
             raise RuntimeError("call begin() or load_state() before train()")
         stop = should_stop or (lambda: False)
+        governor = ThreadGovernor(threads) if threads is not None and threads.is_auto else None
         self._started_at = self.clock()
         if observer is not None:
             observer.start(self.snapshot())
@@ -243,6 +266,8 @@ class TrainingLoop:
             status = "finished"
             while not self.budget_spent():
                 self.iteration()
+                if governor is not None:
+                    governor.tick()
                 if observer is not None:
                     observer.update(self.snapshot())
                 if self._pruned:

@@ -17,6 +17,7 @@ from typing import Any
 
 from ldectl.algos.registry import algorithm_entry
 from ldectl.errors import CheckpointError, DiskError
+from ldectl.sim.threads import ThreadChoice, current_choice
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import spec_label, to_yaml
 from ldectl.specs.resolve import inline_specs, spec_from_text
@@ -78,6 +79,7 @@ def train(
     should_stop: Callable[[], bool] | None = None,
     on_eval: Callable[[int, float], bool] | None = None,
     on_start: Callable[[str], None] | None = None,
+    threads: ThreadChoice | None = None,
 ) -> TrainResult:
     """Train ``spec`` into a new run of ``registry``, or continue run ``resume`` exactly where its last
     checkpoint left it (or, with ``checkpoint="step_N"``, where that older checkpoint left it).
@@ -93,6 +95,8 @@ def train(
     warning say.
     ``on_eval(frames, score)`` is called after each held-out evaluation; when it returns True the run
     stops, checkpointed, as ``pruned``. ``on_start(run_id)`` is called once the run exists, before any training.
+    ``threads`` is the thread policy's choice (:func:`ldectl.sim.threads.apply_threads`), recorded in the
+    manifest; an ``auto`` choice is re-measured as the run goes on.
 
     Raises:
         RunBusyError: another process is training the run (nothing is changed).
@@ -101,6 +105,7 @@ def train(
     """
     if checkpoint is not None and resume is None:
         raise ValueError("checkpoint chooses where a resumed run continues; pass resume as well")
+    threads = threads or current_choice()
     if resume is not None:
         if spec is not None:
             raise ValueError("resume continues the run's own spec; pass spec=None")
@@ -125,7 +130,8 @@ def train(
             lock.release()
             raise
     with lock:
-        return _train_locked(run, trainer, observer=observer, should_stop=should_stop, on_eval=on_eval, on_start=on_start)
+        return _train_locked(run, trainer, observer=observer, should_stop=should_stop, on_eval=on_eval, on_start=on_start,
+                             threads=threads)
 
 
 def _train_locked(
@@ -136,28 +142,51 @@ def _train_locked(
     should_stop: Callable[[], bool] | None,
     on_eval: Callable[[int, float], bool] | None = None,
     on_start: Callable[[str], None] | None = None,
+    threads: ThreadChoice,
 ) -> TrainResult:
     trainer.on_eval = on_eval
     if on_start is not None:
         on_start(run.id)
-    notes = [note for note in trainer.notes if not trainer.budget_spent()]  # nothing to tell if nothing is trained
+    notes = mark_running(run, trainer, threads)
+    try:
+        status = trainer.train(should_stop=should_stop, observer=observer, threads=threads)
+    except BaseException as exc:
+        replacement = mark_failed(run, exc)
+        if replacement is exc:
+            raise
+        raise replacement from exc
+    return finish_run(run, trainer, status, notes)
+
+
+def mark_running(run: Run, trainer: TrainingLoop, threads: ThreadChoice) -> list[dict[str, Any]]:
+    """Mark ``run`` running under ``trainer``; returns (and logs) how a resumed run differs from an exact
+    continuation (nothing to tell if nothing is left to train)."""
+    notes = [note for note in trainer.notes if not trainer.budget_spent()]
     for note in notes:
         logger.warning("%s", note["message"])
     run.update_manifest(
         status="running", budget=trainer.budget.model_dump(mode="json"), device=str(trainer.device),
-        num_envs=trainer.spec.training.num_envs,
+        num_envs=trainer.spec.training.num_envs, threads=threads.count, threads_source=threads.source,
         **({"resume_notes": [*(run.manifest.get("resume_notes") or []), *notes]} if notes else {}),
     )
-    try:
-        status = trainer.train(should_stop=should_stop, observer=observer)
-    except DiskError as exc:
-        raise _kept_checkpoint(run, exc) from exc
-    except KeyboardInterrupt:
-        _mark_ended(run, "interrupted")
-        raise
-    except BaseException:
-        _mark_ended(run, "failed")
-        raise
+    return notes
+
+
+def mark_failed(run: Run, exc: BaseException) -> BaseException:
+    """Record in ``run`` how the exception ``exc`` ended its training; returns the exception to raise.
+
+    A full or read-only disk and KeyboardInterrupt leave the run ``interrupted`` (it resumes from its last
+    checkpoint; a disk error then names that checkpoint); anything else marks it ``failed``.
+    """
+    if isinstance(exc, DiskError):
+        return _kept_checkpoint(run, exc)
+    _mark_ended(run, "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed")
+    return exc
+
+
+def finish_run(run: Run, trainer: TrainingLoop, status: str, notes: list[dict[str, Any]] | None = None) -> TrainResult:
+    """Record how ``trainer`` ended in ``run``'s manifest (a finished run drops its replay unless
+    ``training.keep_replay``); the result `train --json` prints."""
     c = trainer.counters
     manifest = run.update_manifest(
         status=status, frames=c.frames, episodes=c.episodes, updates=c.updates, wall_s=round(trainer.elapsed(), 3),
@@ -173,7 +202,7 @@ def _train_locked(
         frames=c.frames, episodes=c.episodes, updates=c.updates, wall_s=round(trainer.elapsed(), 3),
         best_score=c.best_score, best_step=c.best_frame, final_metrics=c.last_eval, best_metrics=c.best_eval,
         checkpoints=dict(manifest.get("checkpoints") or {}), run_dir=str(run.dir),
-        warnings=[note["message"] for note in notes],
+        warnings=[note["message"] for note in notes or []],
     )
 
 
@@ -213,29 +242,49 @@ def new_training_run(registry: Registry, spec: ExperimentSpec, *, run_key: str |
     )
 
 
-def _resumed(run: Run, *, budget: BudgetSpec | None, device: str | None, checkpoint: str | None = None) -> TrainingLoop:
+def new_run_for(registry: Registry, spec: ExperimentSpec, **extra: Any) -> Run:
+    """A new run of ``registry`` for ``spec`` (``extra``: more manifest fields)."""
+    run = new_training_run(registry, spec)
+    if extra:
+        run.update_manifest(**extra)
+    return run
+
+
+def resume_point(run: Run, checkpoint: str | None = None) -> tuple[ExperimentSpec, Checkpoint | None]:
+    """A run's own spec and the checkpoint it continues from: its last recorded one, or ``checkpoint``
+    (``best`` or ``step_N``, which becomes the run's ``last``); None when it stopped before its first."""
     spec = spec_from_text(run.spec_text(), str(run.dir / "spec.yaml"))
-    loop = loop_for(spec)
-    stored_checkpoint: Checkpoint | None
     if checkpoint is not None and checkpoint != "last":
-        stored_checkpoint = _rewound(run, checkpoint)
-    else:
-        run.discard_unrecorded_checkpoints()
-        last = (run.refresh().get("checkpoints") or {}).get("last")
-        stored_checkpoint = load_checkpoint(run.resolve_checkpoint("last"), device="cpu") if last else None
+        return spec, _rewound(run, checkpoint)
+    run.discard_unrecorded_checkpoints()
+    if not (run.refresh().get("checkpoints") or {}).get("last"):
+        return spec, None
+    return spec, load_checkpoint(run.resolve_checkpoint("last"), device="cpu")
+
+
+def stored_budget(spec: ExperimentSpec, checkpoint: Checkpoint) -> BudgetSpec:
+    """The budget the run was training to when ``checkpoint`` was written."""
+    return BudgetSpec.model_validate(checkpoint.json_blobs.get("budget") or spec.budget.model_dump())
+
+
+def mark_resumed(run: Run, frames: int) -> None:
+    """Records past the checkpoint come from a crash after it; readers drop them at this marker."""
+    if any(_frames_of(r) > frames for r in run.read_metrics()):
+        run.append_metrics({"kind": "resume", "frames": frames})
+
+
+def _resumed(run: Run, *, budget: BudgetSpec | None, device: str | None, checkpoint: str | None = None) -> TrainingLoop:
+    spec, stored_checkpoint = resume_point(run, checkpoint)
+    loop = loop_for(spec)
     if stored_checkpoint is None:  # stopped before its first checkpoint: start again from scratch
         trainer = loop(spec, run=run, device=device, budget=budget)
         trainer.discard_persistent()
         trainer.begin()
-        frames = 0
     else:
-        stored = BudgetSpec.model_validate(stored_checkpoint.json_blobs.get("budget") or spec.budget.model_dump())
-        trainer = loop(spec, run=run, device=device, budget=budget or stored, **loop.resume_options(stored_checkpoint))
+        trainer = loop(spec, run=run, device=device, budget=budget or stored_budget(spec, stored_checkpoint),
+                       **loop.resume_options(stored_checkpoint))
         trainer.load_state(stored_checkpoint)
-        frames = trainer.counters.frames
-    # Records past the checkpoint come from a crash after it; readers drop them at this marker.
-    if any(_frames_of(r) > frames for r in run.read_metrics()):
-        run.append_metrics({"kind": "resume", "frames": frames})
+    mark_resumed(run, trainer.counters.frames)
     return trainer
 
 
