@@ -269,27 +269,34 @@ class TrainingLoop:
         else:
             self._obs = result.obs
 
-    def add_update_stats(self, stats: dict[str, float]) -> None:
-        """Count one update and add its statistics to the next ``update`` record."""
+    def add_update_stats(self, stats: dict[str, float], steps: int = 1) -> None:
+        """Count ``steps`` updates (gradient steps) and add their statistics to the next ``update`` record."""
         c = self.counters
-        c.updates += 1
+        c.updates += steps
         c.loss_count += 1
         for key, value in stats.items():
             c.loss_sums[key] = c.loss_sums.get(key, 0.0) + value
 
     def log_eval_checkpoint_when_due(self, log_extra: dict[str, Any] | None = None) -> None:
-        """Write the ``update`` record, run the held-out evaluation and the checkpoint whose frame counts came due."""
+        """Write the ``update`` record, run the held-out evaluation and the checkpoint whose frame counts came due.
+
+        Every schedule advances before anything is written, so a checkpoint taken here (a new ``best`` too)
+        already holds the next due frames, and a run resumed from it does not repeat this frame's work.
+        """
         c, t = self.counters, self.spec.training
-        if c.frames >= c.next_log:
-            self._log_updates(log_extra or {})
+        log_due, eval_due, checkpoint_due = c.frames >= c.next_log, c.frames >= c.next_eval, c.frames >= c.next_checkpoint
+        if log_due:
             c.next_log += t.log_every * max(1, (c.frames - c.next_log) // t.log_every + 1)
-        if c.frames >= c.next_eval:
-            self.evaluate_now()
+        if eval_due:
             c.next_eval += t.eval_every * max(1, (c.frames - c.next_eval) // t.eval_every + 1)
-        if c.frames >= c.next_checkpoint:
-            if c.last_checkpoint_frame != c.frames:
-                self.checkpoint_now()
+        if checkpoint_due:
             c.next_checkpoint += t.checkpoint_every * max(1, (c.frames - c.next_checkpoint) // t.checkpoint_every + 1)
+        if log_due:
+            self._log_updates(log_extra or {})
+        if eval_due:
+            self.evaluate_now()
+        if checkpoint_due and c.last_checkpoint_frame != c.frames:
+            self.checkpoint_now()
 
     def exploration_record(self) -> dict[str, Any]:
         """Fields of a ``train`` record that describe the loop's exploration (e.g. ``noise_std``)."""
