@@ -4,7 +4,8 @@ Keys are the strings used in specs (``algorithm.kind``) and on the command
 line; the learner names come from :data:`ldectl.specs.experiment.ALGORITHM_SPECS`,
 their one home, and every one of them has an entry here.
 
-- ``ALGORITHMS``: learners (:class:`~ldectl.algos.learner.Learner`), each an
+- ``ALGORITHMS``: learners (:class:`~ldectl.algos.learner.Learner` for the off-policy loop,
+  :class:`~ldectl.algos.rollout.OnPolicyLearner` for the on-policy one), each an
   :class:`AlgorithmEntry` of a learner builder
   ``build(algo_spec, drone_spec, observation_spec, num_agents, device, *, seed, dt)``
   and a policy builder ``build_policy(algo_spec, drone_spec, observation_spec, device)``
@@ -25,9 +26,13 @@ import torch
 from pydantic import BaseModel
 from torch import nn
 
+from ldectl.algos.coma import build_coma, build_coma_policy
 from ldectl.algos.controllers import CONTROLLERS
 from ldectl.algos.learner import Learner
 from ldectl.algos.maddpg_family import build_maddpg_family, build_policy
+from ldectl.algos.mappo import build_gaussian_policy, build_ppo
+from ldectl.algos.rollout import OnPolicyLearner
+from ldectl.algos.tarmac import build_tarmac, build_tarmac_policy
 from ldectl.specs.experiment import ALGORITHM_NAMES
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
@@ -36,7 +41,7 @@ from ldectl.specs.scenario import DroneSpec, ObservationSpec
 class AlgorithmEntry:
     """How to build one learner, the policy its checkpoints restore, and which training loop collects for it."""
 
-    build: Callable[..., Learner]
+    build: Callable[..., Learner | OnPolicyLearner]
     build_policy: Callable[..., nn.Module]
     loop: str  # a key of ldectl.training.run.LOOPS
 
@@ -47,6 +52,10 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
     "lde-maddpg": _MADDPG_FAMILY,
     "gat-maddpg": _MADDPG_FAMILY,
     "maddpg": _MADDPG_FAMILY,
+    "mappo": AlgorithmEntry(build=build_ppo, build_policy=build_gaussian_policy, loop="on-policy"),
+    "ippo": AlgorithmEntry(build=build_ppo, build_policy=build_gaussian_policy, loop="on-policy"),
+    "tarmac": AlgorithmEntry(build=build_tarmac, build_policy=build_tarmac_policy, loop="on-policy"),
+    "coma": AlgorithmEntry(build=build_coma, build_policy=build_coma_policy, loop="on-policy"),
 }
 if set(ALGORITHMS) != set(ALGORITHM_NAMES):  # pragma: no cover - a learner added to one list only
     raise ImportError(f"learners {sorted(ALGORITHMS)} and algorithm specs {sorted(ALGORITHM_NAMES)} differ")
@@ -75,7 +84,7 @@ def build_algorithm(
     *,
     seed: int | None = None,
     dt: float,
-) -> Learner:
+) -> Learner | OnPolicyLearner:
     """Build the learner named by ``algo_spec.kind``; ``dt`` is the scenario's time step."""
     kind: Any = getattr(algo_spec, "kind", None)
     return _entry(kind).build(algo_spec, drone_spec, obs_spec, num_agents, device, seed=seed, dt=dt)

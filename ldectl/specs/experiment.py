@@ -13,6 +13,7 @@ from pydantic import Field, model_validator
 
 from ldectl.specs.base import SpecModel, VersionedSpec
 from ldectl.specs.formation import FormationSpec
+from ldectl.specs.onpolicy import ComaSpec, IppoSpec, MappoSpec, TarmacSpec
 from ldectl.specs.scenario import ScenarioSpec
 from ldectl.specs.shaping import ShapingSpec
 
@@ -119,10 +120,13 @@ class MaddpgSpec(_OffPolicySpec):
     kind: Literal["maddpg"] = "maddpg"
 
 
-AlgorithmSpec = Annotated[LdeMaddpgSpec | GatMaddpgSpec | MaddpgSpec, Field(discriminator="kind")]
+AlgorithmSpec = Annotated[
+    LdeMaddpgSpec | GatMaddpgSpec | MaddpgSpec | MappoSpec | IppoSpec | TarmacSpec | ComaSpec, Field(discriminator="kind")
+]
 
 ALGORITHM_SPECS: dict[str, type[SpecModel]] = {
-    model.model_fields["kind"].default: model for model in (LdeMaddpgSpec, GatMaddpgSpec, MaddpgSpec)
+    model.model_fields["kind"].default: model
+    for model in (LdeMaddpgSpec, GatMaddpgSpec, MaddpgSpec, MappoSpec, IppoSpec, TarmacSpec, ComaSpec)
 }
 """Every learner's spec model by its ``kind``: the one list of algorithm names (``--algo``, specs, registry)."""
 ALGORITHM_NAMES: tuple[str, ...] = tuple(ALGORITHM_SPECS)

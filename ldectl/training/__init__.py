@@ -12,7 +12,10 @@ Glossary (the words every schedule and log record uses):
   reset on their own with fresh training seeds, so episodes overlap.
 - **update**: one gradient step of the learner on one batch of data (for
   the off-policy loop: critics, actor and soft target update on one
-  minibatch sampled from the replay buffer).
+  minibatch sampled from the replay buffer; for the on-policy loop: one
+  minibatch step of a rollout's update, actor and critic together for PPO).
+- **rollout**: the on-policy loop's T = ``algorithm.rollout_steps`` batched
+  steps of every environment (T·B frames), learnt from once and discarded.
 - **eval**: a held-out evaluation of the current policy without exploration
   on ``eval_episodes`` episodes with seeds ``eval_seed + i``, run as one
   batch by :func:`ldectl.evaluation.runner.evaluate`. Its **score** is
@@ -29,6 +32,9 @@ Modules:
   loop shares (world, learner, counters, evaluations, checkpoints, resume).
 - ``offpolicy``: :class:`~ldectl.training.offpolicy.OffPolicyTrainer`, the
   loop of the MADDPG family (replay, warm-up, noise, update ratio).
+- ``onpolicy``: :class:`~ldectl.training.onpolicy.OnPolicyTrainer`, the loop
+  of MAPPO, IPPO, TarMAC and COMA (rollouts of T batched steps, one update
+  each, checkpoints at rollout boundaries).
 - ``run``: :func:`~ldectl.training.run.train`, a run from start to end in a
   registry, and ``LOOPS``, the loop each learner's registry entry names.
 - ``replay`` and ``replay_store``: the batched ring buffer of joint
@@ -48,6 +54,7 @@ from typing import Any
 
 _EXPORTS = {
     "OffPolicyTrainer": "ldectl.training.offpolicy",
+    "OnPolicyTrainer": "ldectl.training.onpolicy",
     "TrainingLoop": "ldectl.training.lifecycle",
     "TrainResult": "ldectl.training.run",
     "LOOPS": "ldectl.training.run",
