@@ -17,11 +17,13 @@ from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
 def bench_train_command(
     ctx: typer.Context,
     config: Annotated[Path | None, typer.Option("--config", help="Experiment YAML [default: the default experiment].")] = None,
-    algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
+    algo: Annotated[str | None, typer.Option("--algo", help="Learner, e.g. lde-maddpg, mappo or coma (an unknown name lists them all).")] = None,
     frames: Annotated[int, typer.Option("--frames", min=1, help="Timed frames per loop measurement.")] = 6_000,
     updates: Annotated[int, typer.Option("--updates", min=1, help="Updates per --per-frames frames (second figure).")] = 100,
     per_frames: Annotated[int, typer.Option("--per-frames", min=1, help="Frames per --updates updates.")] = 6_000,
-    repeats: Annotated[int, typer.Option("--repeats", min=1, help="Timed single updates.")] = 10,
+    repeats: Annotated[
+        int | None, typer.Option("--repeats", min=1, help="Timed single updates; on-policy: whole rollout updates [default: chosen by the loop].")
+    ] = None,
     device: Annotated[str | None, typer.Option("--device", help="auto, cpu or cuda [default: the spec's].")] = None,
     json_output: JsonOption = False,
 ) -> None:
@@ -42,11 +44,17 @@ def _table(f: dict[str, Any]) -> Table:
     title = (f"training loop: {f['algo']} on {f['scenario']} / {f['formation']}, B={f['num_envs']}, N={f['num_agents']}, "
              f"batch {f['batch_size']}, {f['device']}, {f['threads']} threads")
     table = Table("measurement", "updates/frame", "frames/s", "updates/s", title=title)
-    for label, key in (("spec's ratio", "default_ratio"), ("given ratio", "given_ratio")):
+    rows = (("loop", "default_ratio"), ("rollouts alone", "collect")) if f.get("loop") == "on-policy" else (
+        ("spec's ratio", "default_ratio"), ("given ratio", "given_ratio"))
+    for label, key in rows:
         row = f[key]
         table.add_row(label, f"{row['updates_per_frame']:.4g}", f"{row['frames_per_s']:,.0f}", f"{row['updates_per_s']:,.2f}")
     u = f["update"]
-    table.add_row(f"one update (batch {u['batch_size']}, N={u['num_agents']})", "-", "-", f"{1000.0 / u['update_ms']:,.2f}")
+    if f.get("loop") == "on-policy":
+        table.add_row(f"one rollout's update ({u['gradient_steps']} steps of {u['batch_size']} env steps, N={u['num_agents']})",
+                      "-", "-", f"{1000.0 * u['gradient_steps'] / u['update_ms']:,.2f}")
+    else:
+        table.add_row(f"one update (batch {u['batch_size']}, N={u['num_agents']})", "-", "-", f"{1000.0 / u['update_ms']:,.2f}")
     return table
 
 

@@ -1,7 +1,7 @@
 """Throughput of the whole training loop: frames and updates per second, and the cost of one update.
 
-Three figures, each timed after a short warm-up and with evaluation and
-checkpoints switched off:
+Off-policy learners (the MADDPG family) get three figures, each timed after
+a short warm-up and with evaluation and checkpoints switched off:
 
 - the loop at the experiment's own update ratio (``updates_per_step``);
 - the loop at a given ratio, ``updates`` gradient steps per ``per_frames``
@@ -12,6 +12,11 @@ checkpoints switched off:
 
 The replay buffer is pre-filled with one batch of uniform random actions
 before timing, so every timed iteration pays for its updates.
+
+On-policy learners (MAPPO, IPPO, TarMAC, COMA) collect a rollout and then
+learn from it, so their figures are: the loop (rollouts and their updates),
+the rollouts alone, and one rollout's update (all its epochs and
+minibatches) with the cost of one of its gradient steps.
 """
 
 from __future__ import annotations
@@ -21,10 +26,14 @@ from typing import Any
 
 import torch
 
+from ldectl.algos.registry import algorithm_entry
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.training.offpolicy import OffPolicyTrainer
+from ldectl.training.onpolicy import OnPolicyTrainer
 
 WARMUP_ITERATIONS = 3  # untimed loop iterations before each measurement (ours)
+OFF_POLICY_REPEATS = 10  # timed single updates by default (ours)
+ON_POLICY_REPEATS = 2  # timed rollout updates by default: each is tens of gradient steps (ours)
 
 
 def _bench_spec(spec: ExperimentSpec, updates_per_step: float | None) -> ExperimentSpec:
@@ -113,12 +122,18 @@ def bench_train(
     frames: int = 6_000,
     updates: int = 100,
     per_frames: int = 6_000,
-    update_repeats: int = 10,
+    update_repeats: int | None = None,
     device: str | None = None,
 ) -> dict[str, Any]:
-    """All three figures for ``spec`` (the default experiment unless given otherwise)."""
+    """All three figures for ``spec`` (the default experiment unless given otherwise); ``update_repeats``
+    defaults to 10 single updates, or 2 rollout updates for an on-policy learner."""
+    on_policy = algorithm_entry(spec.algorithm.kind).loop == "on-policy"
+    if update_repeats is None:
+        update_repeats = ON_POLICY_REPEATS if on_policy else OFF_POLICY_REPEATS
     if frames < 1 or updates < 1 or per_frames < 1 or update_repeats < 1:
         raise ValueError("frames, updates, per_frames and update_repeats must all be at least 1")
+    if on_policy:
+        return bench_on_policy(spec, frames=frames, update_repeats=update_repeats, device=device)
     ratio = updates * spec.training.num_envs / per_frames  # updates per batched step
     default = time_loop(spec, frames, device=device)
     at_ratio = time_loop(spec, frames, updates_per_step=ratio, device=device)
@@ -127,6 +142,7 @@ def bench_train(
     probe = OffPolicyTrainer(_bench_spec(spec, None), device=device)
     return {
         "algo": spec.algorithm.kind,
+        "loop": "off-policy",
         "scenario": getattr(probe.scenario, "name", None) or "inline",
         "formation": getattr(probe.formation, "name", None) or "inline",
         "num_envs": spec.training.num_envs,
@@ -137,4 +153,62 @@ def bench_train(
         "default_ratio": default,
         "given_ratio": at_ratio,
         "update": update,
+    }
+
+
+# ---------------------------------------------------------------------- on-policy
+
+
+def bench_on_policy(spec: ExperimentSpec, *, frames: int, update_repeats: int, device: str | None = None) -> dict[str, Any]:
+    """The on-policy figures: whole iterations (at least ``frames`` frames, after one untimed iteration),
+    rollouts alone, and ``update_repeats`` updates of one rollout."""
+    trainer = OnPolicyTrainer(_bench_spec(spec, None), device=device)
+    trainer.begin()
+    trainer.iteration()  # warm-up
+    c = trainer.counters
+    frames0, updates0 = c.frames, c.updates
+    _sync(trainer.device)
+    start = time.perf_counter()
+    while c.frames - frames0 < frames:
+        trainer.iteration()
+    _sync(trainer.device)
+    seconds = time.perf_counter() - start
+    done_frames, done_updates = c.frames - frames0, c.updates - updates0
+    loop = {"frames": done_frames, "updates": done_updates, "seconds": seconds, "frames_per_s": done_frames / seconds,
+            "updates_per_s": done_updates / seconds, "updates_per_frame": done_updates / done_frames}
+
+    start = time.perf_counter()
+    rollout = trainer.collect()
+    _sync(trainer.device)
+    collect_s = time.perf_counter() - start
+    rollout_frames = rollout.steps * rollout.num_envs
+    collect = {"frames": rollout_frames, "seconds": collect_s, "frames_per_s": rollout_frames / collect_s,
+               "updates_per_s": 0.0, "updates_per_frame": 0.0}
+
+    steps = 0
+    start = time.perf_counter()
+    for _ in range(update_repeats):
+        before = trainer.algo.updates
+        trainer.algo.update(rollout, trainer.generators["minibatch"])
+        steps += trainer.algo.updates - before
+    _sync(trainer.device)
+    update_s = (time.perf_counter() - start) / update_repeats
+    algo = spec.algorithm
+    minibatch = -(-rollout.steps * rollout.num_envs // algo.minibatches)  # environment steps per minibatch
+    return {
+        "algo": algo.kind,
+        "loop": "on-policy",
+        "scenario": getattr(trainer.scenario, "name", None) or "inline",
+        "formation": getattr(trainer.formation, "name", None) or "inline",
+        "num_envs": spec.training.num_envs,
+        "num_agents": trainer.world.num_agents,
+        "batch_size": minibatch,
+        "rollout_steps": algo.rollout_steps,
+        "device": str(trainer.device),
+        "threads": torch.get_num_threads(),
+        "default_ratio": loop,
+        "collect": collect,
+        "update": {"batch_size": minibatch, "num_agents": trainer.world.num_agents, "update_ms": 1000 * update_s,
+                   "gradient_steps": steps // update_repeats, "step_ms": 1000 * update_s * update_repeats / max(steps, 1),
+                   "repeats": update_repeats},
     }
