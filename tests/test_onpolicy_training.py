@@ -63,9 +63,8 @@ def tiny_spec(kind: str, steps: int = 960, algorithm: dict | None = None, **trai
 # -- collection ----------------------------------------------------------------
 
 
-def test_a_rollout_keeps_where_each_truncated_episode_ended_not_its_reset():
-    trainer = OnPolicyTrainer(tiny_spec("mappo", algorithm={"rollout_steps": 35}))  # 30-step episodes end inside
-    trainer.begin()
+def spy_on_steps(trainer: OnPolicyTrainer) -> list:
+    """The world's step results from now on, in order."""
     results = []
     step = trainer.world.step
 
@@ -74,16 +73,27 @@ def test_a_rollout_keeps_where_each_truncated_episode_ended_not_its_reset():
         return results[-1]
 
     trainer.world.step = spy
+    return results
+
+
+@pytest.mark.parametrize("stagger", [False, True])
+def test_a_rollout_keeps_where_each_truncated_episode_ended_not_its_reset(stagger):
+    trainer = OnPolicyTrainer(tiny_spec("mappo", algorithm={"rollout_steps": 35, "stagger_starts": stagger}))
+    trainer.begin()
+    b, max_steps = trainer.world.num_envs, trainer.world.max_steps  # 30-step episodes end inside the rollout
+    lag = torch.arange(b) * max_steps // b if stagger else torch.zeros(b, dtype=torch.int64)
+    assert torch.equal(trainer.world.step_count.cpu(), lag)  # staggered: slot k is lag_k steps into its episode
+    results = spy_on_steps(trainer)
     rollout = trainer.collect()
-    b = trainer.world.num_envs
     assert rollout.steps == 35 and rollout.obs.batch_shape == (35 * b, 2)
     truncated = rollout.done & ~rollout.terminated
-    assert truncated[29].all() and int(truncated.sum()) == b  # every episode hit T_max at step 30
-    assert rollout.final_index.tolist() == [29 * b + env for env in range(b)]
-    ended = results[29].obs
-    torch.testing.assert_close(rollout.final_obs.self_features, ended.self_features)
-    # the world then observed the reset states, which the next row of the rollout holds
-    assert not torch.allclose(rollout.obs.self_features[30 * b:31 * b], ended.self_features)
+    first = (max_steps - 1 - lag).tolist()  # the step of the rollout each slot's first episode hits T_max
+    ends = sorted([t, k] for k, t0 in enumerate(first) for t in range(t0, 35, max_steps))  # and its next ones
+    assert truncated.nonzero().tolist() == ends
+    assert rollout.final_index.tolist() == [t * b + k for t, k in truncated.nonzero().tolist()]
+    for row, (t, k) in zip(rollout.final_obs.self_features, truncated.nonzero().tolist(), strict=True):
+        assert torch.equal(row, results[t].obs.self_features[k])  # the state it ended in
+        assert not torch.allclose(row, rollout.obs.self_features[(t + 1) * b + k])  # not its reset, the next row
     assert rollout.data["sample"].shape == (35, b, 2, 2)
     torch.testing.assert_close(rollout.last_obs.self_features, trainer.world.observe().self_features)
 

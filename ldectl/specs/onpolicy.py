@@ -37,6 +37,14 @@ class _OnPolicySpec(SpecModel):
             "episode of every environment)."
         ),
     )
+    stagger_starts: bool = Field(
+        default=True,
+        description=(
+            "Spread the environments over the phases of an episode at the start: environment b begins by hovering "
+            "b·max_steps/B steps, not counted as frames (ours: all B episodes would otherwise start and end together, "
+            "every rollout would hold one phase of the episode only, and the policy would forget the others)."
+        ),
+    )
     gamma: float = Field(default=0.99, gt=0.0, le=1.0, description="Discount γ (OP, PM).")
     lr_actor: float = Field(default=5e-4, gt=0.0, description="Actor learning rate (OP `lr`, PM).")
     lr_critic: float = Field(default=5e-4, gt=0.0, description="Critic learning rate (OP `critic_lr`, PM).")

@@ -50,6 +50,36 @@ class OnPolicyTrainer(TrainingLoop):
         super().__init__(spec, **kwargs)
         self.rollout_steps: int = self.spec.algorithm.rollout_steps
 
+    def begin(self) -> None:
+        """Start every slot's first episode; with ``stagger_starts``, slot b then hovers b·max_steps/B steps.
+
+        The hovering is flown with the world's tape running, so a resumed run
+        rebuilds it exactly; it is not collected and not counted as frames.
+        Slot b's episode is restarted (same seed) S − s_b steps into S steps of
+        hover, S the largest lag, which leaves it s_b steps into its episode.
+        """
+        super().begin()
+        if not getattr(self.spec.algorithm, "stagger_starts", False):
+            return
+        w = self.world
+        lag = torch.div(torch.arange(w.num_envs) * w.max_steps, w.num_envs, rounding_mode="floor").to(w.device)
+        total = int(lag.max())
+        hover = torch.zeros(w.num_envs, w.num_agents, w.action_dims, device=w.device, dtype=w.dtype)
+        seeds = w.seeds.cpu()
+        for k in range(total):
+            starting = (total - lag) == k
+            if k > 0 and bool(starting.any()):
+                w.reset_at(starting, seeds[starting.cpu()])
+                self.tape.restart(starting)
+            self.tape.record(hover)
+            w.step(hover)
+            self.tape.advance()
+        fresh = lag == 0
+        if total > 0 and bool(fresh.any()):
+            w.reset_at(fresh, seeds[fresh.cpu()])
+            self.tape.restart(fresh)
+        self._obs = w.observe()
+
     def iteration(self) -> None:
         """One rollout, one update, and whatever logs, evals and checkpoints come due."""
         # collect
