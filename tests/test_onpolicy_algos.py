@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import re
+from pathlib import Path
 
 import pytest
 import torch
@@ -12,6 +15,7 @@ from ldectl.algos.coma import ComaLearner, common_reward, mixed_log_probs
 from ldectl.algos.mappo import PpoLearner
 from ldectl.algos.registry import ALGORITHMS, algorithm_entry, build_algorithm, build_algorithm_policy
 from ldectl.algos.rollout import Rollout, gae, lambda_returns, next_values
+from ldectl.algos.shaping import progress_potential
 from ldectl.nn.comm import TargetedComm, hearing_mask, masked_attention
 from ldectl.nn.policy_heads import gaussian_log_prob
 from ldectl.nn.values import CounterfactualCritic, ValueNorm
@@ -272,6 +276,43 @@ def test_common_reward_counts_the_team_term_once_and_every_drone_penalty() -> No
     assert common_reward(Step()).tolist() == pytest.approx([-0.4 - 3.2 + 1.0])  # type: ignore[arg-type]
 
 
+class FakeStep:
+    """The parts of a world step the learning rewards read."""
+
+    def __init__(self, obs: Observation, n: int) -> None:
+        g = torch.Generator().manual_seed(11)
+        self.obs = obs
+        self.reward, self.credit_reward = torch.randn(2, n, generator=g), torch.randn(2, n, generator=g)
+        self.terms = {name: torch.zeros(2, n) for name in REWARD_TERMS}
+        self.terms["global"] = torch.full((2, n), -0.3)
+        self.done = torch.tensor([False, True])
+        self.truncated = torch.tensor([False, False])  # env 1 terminated: Φ of its end state counts 0
+
+
+@pytest.mark.parametrize("reward", ["own", "task"])
+def test_ppo_learns_from_the_reward_its_spec_names_plus_the_shaping(reward: str) -> None:
+    shaping = {"far_gain": 0.1, "near_gain": 0.0}
+    algo = learner("mappo", learning_reward=reward, shaping=shaping)
+    before, after = random_obs(2, 4, seed=1), random_obs(2, 4, seed=2)
+    step = FakeStep(after, 4)
+    base = step.credit_reward if reward == "own" else step.reward
+    plain = learner("mappo", learning_reward=reward)
+    torch.testing.assert_close(plain.learning_rewards(before, step), base)
+    spec = algo.spec.shaping
+    phi = lambda o: progress_potential(o, spec, OBSERVATION.position_scale)  # noqa: E731
+    live = torch.tensor([1.0, 0.0]).unsqueeze(-1)
+    expected = base + algo.spec.gamma * live * phi(after) - phi(before)
+    torch.testing.assert_close(algo.learning_rewards(before, step), expected)
+
+
+def test_coma_learns_the_common_reward_for_every_drone() -> None:
+    algo = learner("coma")
+    step = FakeStep(random_obs(2, 4, seed=2), 4)
+    rewards = algo.learning_rewards(random_obs(2, 4, seed=1), step)
+    assert rewards.shape == (2, 4)
+    torch.testing.assert_close(rewards, torch.full((2, 4), -0.3))  # the global term once, no other term here
+
+
 # ---------------------------------------------------------------------- updates and state
 
 
@@ -349,3 +390,15 @@ def test_registry_entries_name_the_on_policy_loop_and_the_specs_default_to_the_r
         0.2, 0.01, 0.95, 5e-4, 1e-5, 10.0, 10.0)
     c = ComaSpec()
     assert (c.td_lambda, c.target_update_interval, c.epsilon_start, c.epsilon_end) == (0.8, 200, 0.5, 0.01)
+
+
+def test_the_on_policy_page_reads_its_defaults_table_from_the_models() -> None:
+    root = Path(__file__).resolve().parents[1]
+    loader = importlib.util.spec_from_file_location("gen_onpolicy_table", root / "scripts" / "gen_onpolicy_table.py")
+    module = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(module)
+    page = (root / "docs" / "on-policy.md").read_text(encoding="utf-8")
+    found = re.search(r"<!-- onpolicy-defaults:start -->\n(.*?)<!-- onpolicy-defaults:end -->", page, re.S)
+    assert found, "docs/on-policy.md lost its defaults-table markers"
+    assert found.group(1) == module.defaults_table(), "regenerate: python scripts/gen_onpolicy_table.py --write"
+    assert f"| `clip` | `{MappoSpec().clip}` |" in found.group(1)
