@@ -17,6 +17,7 @@ from ldectl.algos.registry import ALGORITHMS, algorithm_entry, build_algorithm, 
 from ldectl.algos.rollout import Rollout, gae, lambda_returns, next_values
 from ldectl.algos.shaping import progress_potential
 from ldectl.nn.comm import TargetedComm, hearing_mask, masked_attention
+from ldectl.nn.critics import Lookahead
 from ldectl.nn.policy_heads import gaussian_log_prob
 from ldectl.nn.values import CounterfactualCritic, ValueNorm
 from ldectl.sim.types import Observation
@@ -242,12 +243,17 @@ def test_the_hearing_mask_is_block_diagonal_and_the_radius_uses_metres() -> None
 # ---------------------------------------------------------------------- COMA
 
 
-def test_coma_baseline_is_the_policy_weighted_sum_over_one_drones_actions() -> None:
+@pytest.mark.parametrize("parts", [(), ("slot", "neighbours")])
+def test_coma_baseline_is_the_policy_weighted_sum_over_one_drones_actions(parts: tuple[str, ...]) -> None:
     """Brute force: Q_i(s, (u_−i, u)) for every u of drone i, by feeding each joint action through the critic."""
     torch.manual_seed(0)
     u, n = 6, 3
     encoder = torch.nn.Linear(12, 8)
-    critic = CounterfactualCritic(lambda obs: encoder(obs.self_features), 8, u, [16, 16])  # type: ignore[arg-type]
+    lookahead = Lookahead(parts=parts, dt=DT, position_scale=OBSERVATION.position_scale,
+                          velocity_scale=OBSERVATION.velocity_scale, fine_gain=10.0, reach=4.0)
+    table = torch.randn(u, 3) * DRONE.v_max
+    critic = CounterfactualCritic(lambda obs: encoder(obs.self_features), 8, table, [16, 16],  # type: ignore[arg-type]
+                                  lookahead=lookahead, action_scale=DRONE.v_max)
     obs = random_obs(2, n, seed=4)
     actions = torch.randint(0, u, (2, n))
     q = critic(obs, actions)
@@ -264,6 +270,18 @@ def test_coma_baseline_is_the_policy_weighted_sum_over_one_drones_actions() -> N
         other = actions.clone()
         other[:, i] = (other[:, i] + 1) % u
         torch.testing.assert_close(critic(obs, other)[:, i], q[:, i])
+
+
+def test_the_coma_lookahead_reads_where_each_command_takes_the_drone() -> None:
+    algo = learner("coma")
+    assert algo.critic.lookahead is not None and algo.critic.lookahead.parts == ("slot", "neighbours")
+    obs = random_obs(2, 4, seed=3)
+    view = obs.map(lambda x: x.unsqueeze(2))
+    ahead = algo.critic.lookahead(view, algo.policy.table)
+    assert ahead.shape == (2, 4, algo.policy.size, 8)
+    one = algo.critic.lookahead(obs, algo.policy.table[5].expand(2, 4, 3))  # command 5 flown by every drone
+    torch.testing.assert_close(ahead[:, :, 5], one)
+    assert learner("coma", critic_lookahead=[]).critic.lookahead is None
 
 
 def test_common_reward_counts_the_team_term_once_and_every_drone_penalty() -> None:
@@ -296,7 +314,7 @@ def test_ppo_learns_from_the_reward_its_spec_names_plus_the_shaping(reward: str)
     before, after = random_obs(2, 4, seed=1), random_obs(2, 4, seed=2)
     step = FakeStep(after, 4)
     base = step.credit_reward if reward == "own" else step.reward
-    plain = learner("mappo", learning_reward=reward)
+    plain = learner("mappo", learning_reward=reward, shaping={"far_gain": 0.0, "near_gain": 0.0})
     torch.testing.assert_close(plain.learning_rewards(before, step), base)
     spec = algo.spec.shaping
     phi = lambda o: progress_potential(o, spec, OBSERVATION.position_scale)  # noqa: E731
@@ -306,7 +324,7 @@ def test_ppo_learns_from_the_reward_its_spec_names_plus_the_shaping(reward: str)
 
 
 def test_coma_learns_the_common_reward_for_every_drone() -> None:
-    algo = learner("coma")
+    algo = learner("coma", shaping={"far_gain": 0.0, "near_gain": 0.0})
     step = FakeStep(random_obs(2, 4, seed=2), 4)
     rewards = algo.learning_rewards(random_obs(2, 4, seed=1), step)
     assert rewards.shape == (2, 4)
@@ -385,9 +403,9 @@ def test_state_round_trip_gives_a_bit_identical_next_update(kind: str) -> None:
 def test_registry_entries_name_the_on_policy_loop_and_the_specs_default_to_the_references() -> None:
     assert ON_POLICY == ["coma", "ippo", "mappo", "tarmac"]
     assert all(algorithm_entry(kind).loop == "on-policy" for kind in ON_POLICY)
-    m = MappoSpec()
-    assert (m.clip, m.entropy_coef, m.gae_lambda, m.lr_actor, m.adam_eps, m.max_grad_norm, m.huber_delta) == (
-        0.2, 0.01, 0.95, 5e-4, 1e-5, 10.0, 10.0)
+    m = MappoSpec()  # OP's values where they transfer
+    assert (m.clip, m.gae_lambda, m.gamma, m.lr_actor, m.adam_eps, m.max_grad_norm, m.huber_delta) == (
+        0.2, 0.95, 0.99, 5e-4, 1e-5, 10.0, 10.0)
     c = ComaSpec()
     assert (c.td_lambda, c.target_update_interval, c.epsilon_start, c.epsilon_end) == (0.8, 200, 0.5, 0.01)
 

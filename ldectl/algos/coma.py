@@ -24,7 +24,8 @@ The target critic is a hard copy every ``target_update_interval`` critic steps.
 
 Actor. The counterfactual advantage
 A_i = Q_i(s, u) − Σ_u′ π_ε(u′|o_i)·Q_i(s, (u_−i, u′)), from the critic just
-trained, in normalised units (EPM), and the loss
+trained, in normalised units (EPM) and, with ``advantage_norm`` (ours),
+standardised over the minibatch; the loss
 −mean(A_i·log π_ε(u_i|o_i)) − c_H·H(π_ε), one step per minibatch in a single
 pass: the policy gradient is on-policy, so it never reuses a rollout.
 """
@@ -42,6 +43,7 @@ from ldectl.algos.rollout import Rollout, lambda_returns, next_values
 from ldectl.algos.shaping import progress_shaping, shaping_enabled
 from ldectl.errors import SpecError
 from ldectl.nn.actor import ActionSpace
+from ldectl.nn.critics import NEIGHBOUR_REACH, Lookahead
 from ldectl.nn.discrete import VelocityTable
 from ldectl.nn.policy_heads import CategoricalPolicy
 from ldectl.nn.values import CounterfactualCritic, ValueNorm
@@ -207,6 +209,8 @@ class ComaLearner(OnPolicyBase):
             probs = log_probs.exp()
             baseline = (probs.detach() * q).sum(-1)
             advantage = q.gather(-1, taken).squeeze(-1) - baseline
+            if s.advantage_norm:
+                advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-5)
             entropy = -(probs * log_probs).sum(-1).mean()
             policy_loss = -(advantage * log_probs.gather(-1, taken).squeeze(-1)).mean()
             norm = gradient_step(self.optimizers["actor"], policy_loss - s.entropy_coef * entropy, s.max_grad_norm)
@@ -261,5 +265,13 @@ def build_coma(
         raise ValueError(f"num_agents {num_agents} must be at least 1")
     with seeded(seed):
         policy = build_coma_policy(spec, drone, observation)
-        critic = CounterfactualCritic(build_encoder(spec, observation, spec.critic_encoder), spec.embed_dim, policy.size, spec.critic_hidden)
+        lookahead = Lookahead(
+            parts=tuple(spec.critic_lookahead), dt=dt, position_scale=observation.position_scale,
+            velocity_scale=observation.velocity_scale, fine_gain=spec.slot_fine_gain,
+            reach=NEIGHBOUR_REACH * drone.safe_distance,
+        )
+        critic = CounterfactualCritic(
+            build_encoder(spec, observation, spec.critic_encoder), spec.embed_dim, policy.table, spec.critic_hidden,
+            lookahead=lookahead, action_scale=drone.v_max,
+        )
     return ComaLearner(spec=spec, policy=policy.to(device), critic=critic.to(device), position_scale=observation.position_scale)

@@ -16,8 +16,11 @@ import torch
 from torch import nn
 
 from ldectl.nn.comm import masked_attention
+from ldectl.nn.critics import Lookahead
 from ldectl.nn.mlp import mlp
 from ldectl.sim.types import Observation
+
+LOOKAHEAD_BRANCH = 32  # width of the counterfactual critic's per-action lookahead branch (ours)
 
 
 class CentralValue(nn.Module):
@@ -63,12 +66,29 @@ class CounterfactualCritic(nn.Module):
     other agent's one-hot action; attention over the others (ours) gives the
     same information for any N.
 
+    With a ``lookahead`` (ours, the MADDPG family's critic lookahead), each
+    action u of drone i also gets the features of where u takes the drone one
+    step ahead (:class:`~ldectl.nn.critics.Lookahead` of its command
+    ``table[u]``), read by a small branch whose output is added to ρ's: the
+    value of "this command lands on the slot" or "closes in on a neighbour"
+    then need not be learnt from the action index alone.
+
     ``forward(obs (B, N, …), actions (B, N) int64) -> (B, N, U)``.
     """
 
-    def __init__(self, encoder: nn.Module, embed_dim: int, num_actions: int, hidden: Sequence[int], key_dim: int = 32) -> None:
+    def __init__(
+        self,
+        encoder: nn.Module,
+        embed_dim: int,
+        table: torch.Tensor,
+        hidden: Sequence[int],
+        *,
+        key_dim: int = 32,
+        lookahead: Lookahead | None = None,
+        action_scale: float = 1.0,
+    ) -> None:
         super().__init__()
-        width = hidden[0]
+        width, num_actions = hidden[0], int(table.shape[0])
         self.encoder = encoder
         self.own = mlp(embed_dim, [], width, activate_output=True)
         self.state = nn.Linear(embed_dim, width)
@@ -77,6 +97,13 @@ class CounterfactualCritic(nn.Module):
         self.key = nn.Linear(width, key_dim)
         self.value = nn.Linear(width, width)
         self.head = mlp(2 * width, hidden[1:], num_actions)
+        self.lookahead = lookahead if lookahead is not None and lookahead.parts else None
+        self.register_buffer("table", table.clone())
+        self.action_scale = action_scale
+        if self.lookahead is not None:
+            branch = LOOKAHEAD_BRANCH
+            self.branch_context = nn.Linear(2 * width, branch)
+            self.branch = mlp(branch + self.lookahead.dims + table.shape[1], [branch], 1)
 
     def forward(self, obs: Observation, actions: torch.Tensor) -> torch.Tensor:
         z = self.encoder(obs)
@@ -84,7 +111,19 @@ class CounterfactualCritic(nn.Module):
         n = z.shape[1]
         others = ~torch.eye(n, dtype=torch.bool, device=z.device).expand(z.shape[0], n, n)
         context = masked_attention(self.query(z), self.key(tokens), self.value(tokens), others)
-        return self.head(torch.cat([self.own(z), context], dim=-1))
+        features = torch.cat([self.own(z), context], dim=-1)
+        q = self.head(features)
+        if self.lookahead is None:
+            return q
+        # every command of the table against every drone: an action axis after the drones
+        ahead = self.lookahead(obs.map(lambda x: x.unsqueeze(2)), self.table)  # (B, N, U, L)
+        b, _, u, _ = ahead.shape
+        parts = [
+            torch.relu(self.branch_context(features)).unsqueeze(2).expand(b, n, u, -1),
+            ahead,
+            (self.table / self.action_scale).expand(b, n, u, -1),
+        ]
+        return q + self.branch(torch.cat(parts, dim=-1)).squeeze(-1)
 
 
 class ValueNorm(nn.Module):

@@ -16,6 +16,7 @@ ALGO_COLORS: dict[str, str] = {
     "gat-maddpg": "#56B4E9",  # sky blue
     "maddpg": "#D55E00",  # vermilion
     "mappo": "#009E73",  # bluish green
+    "ippo": "#66A61E",  # leaf green
     "qmix": "#CC79A7",  # reddish purple
     "coma": "#E69F00",  # orange
     "tarmac": "#F0E442",  # yellow
@@ -31,6 +32,7 @@ ALGO_LABELS: dict[str, str] = {
     "gat-maddpg": "GAT-MADDPG",
     "maddpg": "MADDPG",
     "mappo": "MAPPO",
+    "ippo": "IPPO",
     "qmix": "QMIX",
     "coma": "COMA",
     "tarmac": "TarMAC",

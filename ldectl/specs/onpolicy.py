@@ -14,15 +14,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from ldectl.specs.actions import DiscreteVelocitySpec
 from ldectl.specs.base import SpecModel
 from ldectl.specs.shaping import ShapingSpec
-
-
-def _no_shaping() -> ShapingSpec:
-    return ShapingSpec(far_gain=0.0, near_gain=0.0)
 
 
 class _OnPolicySpec(SpecModel):
@@ -41,8 +37,8 @@ class _OnPolicySpec(SpecModel):
         default=True,
         description=(
             "Spread the environments over the phases of an episode at the start: environment b begins by hovering "
-            "b·max_steps/B steps, not counted as frames (ours: all B episodes would otherwise start and end together, "
-            "every rollout would hold one phase of the episode only, and the policy would forget the others)."
+            "b·max_steps/B steps, not counted as frames (ours: all B episodes would otherwise start and end together "
+            "and every rollout would hold one phase of the episode only)."
         ),
     )
     gamma: float = Field(default=0.99, gt=0.0, le=1.0, description="Discount γ (OP, PM).")
@@ -93,7 +89,14 @@ class _PpoSpec(_OnPolicySpec):
 
     gae_lambda: float = Field(default=0.95, ge=0.0, le=1.0, description="GAE λ (OP).")
     clip: float = Field(default=0.2, gt=0.0, description="PPO ratio clip ε, also the value clip in normalised units (OP `clip_param`).")
-    entropy_coef: float = Field(default=0.01, ge=0.0, description="Weight of the entropy bonus (OP).")
+    entropy_coef: float = Field(
+        default=0.001,
+        ge=0.0,
+        description=(
+            "Weight of the entropy bonus (ours, BM's value for continuous actions on VMAS navigation; OP's 0.01 is for "
+            "its discrete MPE heads, and on this task it grew the Gaussian's std while the mean learnt)."
+        ),
+    )
     value_loss_coef: float = Field(default=1.0, ge=0.0, description="Weight of the value loss (OP).")
     huber_delta: float = Field(default=10.0, gt=0.0, description="δ of the Huber value loss (OP).")
     clipped_value_loss: bool = Field(default=True, description="Clip the value update around the rollout's prediction (OP).")
@@ -101,8 +104,8 @@ class _PpoSpec(_OnPolicySpec):
         default=5,
         ge=1,
         description=(
-            "Passes over each rollout (ours: OP uses 15 on MPE and 5 on SMAC; 15 passes of the GAT cost three times "
-            "the CPU time for little gain on this task)."
+            "Passes over each rollout (ours: OP uses 15 on MPE and 5 on SMAC; each pass is most of an iteration's CPU "
+            "time, so 15 would triple the cost of every frame on a budget counted in CPU minutes)."
         ),
     )
     minibatches: int = Field(
@@ -119,8 +122,8 @@ class _PpoSpec(_OnPolicySpec):
         le=2.0,
         description=(
             "Initial log-std of the Gaussian before the squash, a learnt state-independent parameter per axis "
-            "(ours: OP starts at 0; at std 1 the radial tanh puts most commands near full speed in random "
-            "directions, std 0.6 keeps a first policy near its mean)."
+            "(ours: OP starts at 0, std 1, where the radial tanh puts most commands near full speed in random "
+            "directions; std 0.2 learnt several times slower, as PPO moves the mean by about clip·std per update)."
         ),
     )
     learning_reward: Literal["own", "task"] = Field(
@@ -132,8 +135,11 @@ class _PpoSpec(_OnPolicySpec):
         ),
     )
     shaping: ShapingSpec = Field(
-        default_factory=_no_shaping,
-        description="Potential-based progress shaping of the learning rewards, as the MADDPG family offers (ours; zero gains: off).",
+        default_factory=ShapingSpec,
+        description=(
+            "Potential-based progress shaping of the learning rewards, the MADDPG family's (ours; BM shapes VMAS "
+            "navigation by position too; zero gains: off)."
+        ),
     )
 
 
@@ -177,6 +183,14 @@ class ComaSpec(_OnPolicySpec):
     critic_hidden: list[int] = Field(
         default_factory=lambda: [128, 128], min_length=1, description="Critic MLP widths (PM COMA critic, 128-128)."
     )
+    critic_lookahead: list[Literal["slot", "neighbours"]] = Field(
+        default_factory=list,
+        description=(
+            "Features of where each command takes the drone one step ahead, read by the critic beside every action "
+            "value: the MADDPG family's critic lookahead, `slot` and `neighbours` (ours, offered; [] is PM's critic, "
+            "and on the tiny test task the lookahead made the policy settle early on a slow command)."
+        ),
+    )
     critic_epochs: int = Field(
         default=1, ge=1, description="Critic passes over each rollout (PM trains the critic once per batch)."
     )
@@ -186,18 +200,41 @@ class ComaSpec(_OnPolicySpec):
         description="Critic minibatches per pass over environment steps (ours: PM steps the critic once per time step of its batch).",
     )
     target_update_interval: int = Field(
-        default=200, ge=1, description="Critic gradient steps between hard copies into the target critic (PM, EPM)."
+        default=20,
+        ge=1,
+        description=(
+            "Critic gradient steps between hard copies into the target critic (ours: PM copies every 200 critic "
+            "steps of one time step of 8 episodes, about 1,600 environment steps; a step here sees a quarter "
+            "rollout, 640 environment steps, so 200 would hold the target for 128,000 frames, nearly a whole run)."
+        ),
     )
     entropy_coef: float = Field(default=0.01, ge=0.0, description="Weight of the entropy bonus on the actor (EPM).")
+    advantage_norm: bool = Field(
+        default=False,
+        description=(
+            "Standardise the counterfactual advantages over each actor minibatch, as MAPPO does (ours, offered; PM "
+            "and EPM do not, and on s7 neither setting moved the 53-way policy from uniform within 130k frames)."
+        ),
+    )
     epsilon_start: float = Field(
         default=0.5, ge=0.0, le=1.0, description="Share of the uniform policy mixed into the actor's at the start (PM)."
     )
     epsilon_end: float = Field(default=0.01, ge=0.0, le=1.0, description="That share after annealing (PM).")
     epsilon_anneal_frames: int = Field(default=100_000, ge=1, description="Frames over which ε falls linearly (PM).")
     shaping: ShapingSpec = Field(
-        default_factory=_no_shaping,
-        description="Potential-based progress shaping, summed over the drones into the common reward (ours; zero gains: off).",
+        default_factory=ShapingSpec,
+        description=(
+            "Potential-based progress shaping, summed over the drones into the common reward (ours, as MAPPO's; zero "
+            "gains: off)."
+        ),
     )
+
+
+    @model_validator(mode="after")
+    def _lookahead_once(self) -> ComaSpec:
+        if len(set(self.critic_lookahead)) != len(self.critic_lookahead):
+            raise ValueError(f"critic_lookahead {self.critic_lookahead} repeats an entry; give each part once")
+        return self
 
 
 ON_POLICY_SPECS: tuple[type[SpecModel], ...] = (MappoSpec, IppoSpec, TarmacSpec, ComaSpec)
