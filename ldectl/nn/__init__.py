@@ -1,4 +1,5 @@
-"""Neural networks of the MADDPG family: observation encoders, the shared actor, critics.
+"""Neural networks: observation encoders, the shared actors, critics (the MADDPG family's and the on-policy
+learners').
 
 - :mod:`ldectl.nn.encoders`: ``GATEncoder`` (graph attention over the
   neighbourhood, obstacle attention pooling, self MLP; SPEC §11) and
@@ -7,6 +8,11 @@
   ``Policy`` (encoder + actor: what an evaluation checkpoint restores).
 - :mod:`ldectl.nn.critics`: ``SetCritic`` and ``ConcatCritic`` (global),
   ``LocalCritic``.
+- :mod:`ldectl.nn.policy_heads`: the on-policy learners' stochastic policies
+  (squashed Gaussian, categorical over the discrete velocity set).
+- :mod:`ldectl.nn.comm`: TarMAC's targeted messages within one environment.
+- :mod:`ldectl.nn.values`: centralised and local values, COMA's
+  counterfactual critic, the value normaliser.
 
 Every module takes batched tensors with a leading environment dimension B and
 a drone dimension N; shapes are given in each docstring.
