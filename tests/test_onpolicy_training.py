@@ -265,3 +265,8 @@ def test_bench_train_times_the_on_policy_loop_and_one_rollout_update():
     assert figures["default_ratio"]["frames"] >= 240 and figures["default_ratio"]["frames_per_s"] > 0
     assert figures["collect"]["frames"] == 15 * 16
     assert figures["update"]["gradient_steps"] == 4 * 2  # epochs × minibatches
+
+
+def test_the_paper_preset_is_refused_for_learners_the_paper_gives_no_hyperparameters_for():
+    result = invoke("train", "--algo", "mappo", "--preset", "paper", "--steps", "10")
+    assert result.exit_code == 2 and result.stderr.startswith("Error: --preset paper with --algo mappo")

@@ -10,8 +10,8 @@ from collections.abc import Callable
 
 from pydantic import ValidationError
 
-from ldectl.errors import SpecError
-from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
+from ldectl.errors import SpecError, UsageError
+from ldectl.specs.experiment import BudgetSpec, ExperimentSpec, LdeMaddpgSpec, MaddpgSpec
 from ldectl.specs.loading import validation_error
 
 
@@ -20,8 +20,15 @@ def paper_preset(spec: ExperimentSpec) -> ExperimentSpec:
 
     Table 2 gives no parallelism and no update ratio; the preset trains one
     environment with one update per environment step, the MADDPG convention
-    (ours). Everything else keeps the spec's values.
+    (ours). Everything else keeps the spec's values. Table 2 is the MADDPG
+    family's; for another learner the preset is refused (the paper gives no
+    hyperparameters for its baselines).
     """
+    if not isinstance(spec.algorithm, LdeMaddpgSpec | MaddpgSpec):  # GAT-MADDPG's spec is an LdeMaddpgSpec
+        raise UsageError(
+            f"--preset paper with --algo {spec.algorithm.kind}", "the paper's table 2 holds the MADDPG family's values only",
+            "drop --preset; this learner's defaults come from its reference implementation",
+        )
     algorithm = spec.algorithm.model_copy(
         update={"batch_size": 512, "gamma": 0.95, "tau": 0.01, "lr_actor": 1e-4, "lr_critic": 1e-3, "buffer_size": 1_000_000}
     )
