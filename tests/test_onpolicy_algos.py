@@ -273,7 +273,7 @@ def test_coma_baseline_is_the_policy_weighted_sum_over_one_drones_actions(parts:
 
 
 def test_the_coma_lookahead_reads_where_each_command_takes_the_drone() -> None:
-    algo = learner("coma")
+    algo = learner("coma", critic_lookahead=["slot", "neighbours"])
     assert algo.critic.lookahead is not None and algo.critic.lookahead.parts == ("slot", "neighbours")
     obs = random_obs(2, 4, seed=3)
     view = obs.map(lambda x: x.unsqueeze(2))
@@ -407,7 +407,7 @@ def test_registry_entries_name_the_on_policy_loop_and_the_specs_default_to_the_r
     assert (m.clip, m.gae_lambda, m.gamma, m.lr_actor, m.adam_eps, m.max_grad_norm, m.huber_delta) == (
         0.2, 0.95, 0.99, 5e-4, 1e-5, 10.0, 10.0)
     c = ComaSpec()
-    assert (c.td_lambda, c.target_update_interval, c.epsilon_start, c.epsilon_end) == (0.8, 200, 0.5, 0.01)
+    assert (c.td_lambda, c.epsilon_start, c.epsilon_end, c.epsilon_anneal_frames, c.lr_actor) == (0.8, 0.5, 0.01, 100_000, 5e-4)
 
 
 def test_the_on_policy_page_reads_its_defaults_table_from_the_models() -> None:
