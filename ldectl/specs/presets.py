@@ -18,7 +18,7 @@ from pydantic import Field, ValidationError
 
 from ldectl.errors import SpecError, UsageError
 from ldectl.specs.base import VersionedSpec
-from ldectl.specs.experiment import ALGORITHM_NAMES, BudgetSpec, ExperimentSpec
+from ldectl.specs.experiment import ALGORITHM_NAMES, BudgetSpec, ExperimentSpec, LdeMaddpgSpec, MaddpgSpec
 from ldectl.specs.loading import library_dir, read_yaml, validation_error
 
 PAPER_TABLE_2 = {"batch_size": 512, "gamma": 0.95, "tau": 0.01, "lr_actor": 1e-4, "lr_critic": 1e-3, "buffer_size": 1_000_000}
@@ -48,7 +48,14 @@ def paper_preset(spec: ExperimentSpec) -> ExperimentSpec:
     concat global critic of eq. 11–12, the own velocity in the encoder's input (eq. 6), the shared 1/N local reward, no
     progress shaping, no target smoothing, no critic lookahead, no actor
     penalty, no gradient clipping. Scenario and formation are unchanged.
+    Table 2 is the MADDPG family's; for another learner the preset is refused
+    (the paper gives no hyperparameters for its baselines).
     """
+    if not isinstance(spec.algorithm, LdeMaddpgSpec | MaddpgSpec):  # GAT-MADDPG's spec is an LdeMaddpgSpec
+        raise UsageError(
+            f"--preset paper with --algo {spec.algorithm.kind}", "the paper's table 2 holds the MADDPG family's values only",
+            "drop --preset; this learner's defaults come from its reference implementation",
+        )
     fields = type(spec.algorithm).model_fields
     off = {key: value for key, value in OUR_DEPARTURES_OFF.items() if key in fields}
     if "shaping" in off:
