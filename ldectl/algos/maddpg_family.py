@@ -65,10 +65,11 @@ import torch
 from torch import nn
 
 from ldectl.algos.learner import Batch
+from ldectl.algos.shaping import progress_potential
 from ldectl.nn.actor import ActionSpace, Actor, Policy
 from ldectl.nn.critics import NEIGHBOUR_REACH, ConcatCritic, LocalCritic, Lookahead, SetCritic
 from ldectl.nn.encoders import GATEncoder, MLPEncoder
-from ldectl.sim.types import SLOT_OFFSET, Observation
+from ldectl.sim.types import Observation
 from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec, ShapingSpec
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
@@ -178,16 +179,8 @@ class MaddpgFamily:
     # ------------------------------------------------------------------ learning
 
     def potential(self, obs: Observation) -> torch.Tensor:
-        """Φ_i (…, N) of the progress shaping: −k·d − k_near·ρ·log(1 + d/ρ), d = ‖p_i − slot_i‖ in metres.
-
-        Its slope is k + k_near/(1 + d/ρ): about k far from the slot, k + k_near at it.
-        """
-        d = torch.linalg.vector_norm(obs.self_features[..., SLOT_OFFSET], dim=-1) * self.position_scale
-        phi = d * -self.shaping.far_gain
-        if self.shaping.near_gain > 0.0:
-            rho = self.shaping.near_radius
-            phi = phi - (self.shaping.near_gain * rho) * torch.log1p(d / rho)
-        return phi
+        """Φ_i (…, N) of the progress shaping (:func:`~ldectl.algos.shaping.progress_potential`)."""
+        return progress_potential(obs, self.shaping, self.position_scale)
 
     @torch.no_grad()
     def learning_rewards(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
