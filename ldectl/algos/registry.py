@@ -28,6 +28,8 @@ from torch import nn
 from ldectl.algos.controllers import CONTROLLERS
 from ldectl.algos.learner import Learner
 from ldectl.algos.maddpg_family import build_maddpg_family, build_policy
+from ldectl.algos.qmix import build_qmix, build_value_policy
+from ldectl.algos.roma import build_roma, build_roma_policy
 from ldectl.specs.experiment import ALGORITHM_NAMES
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
@@ -47,6 +49,9 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
     "lde-maddpg": _MADDPG_FAMILY,
     "gat-maddpg": _MADDPG_FAMILY,
     "maddpg": _MADDPG_FAMILY,
+    "qmix": AlgorithmEntry(build=build_qmix, build_policy=build_value_policy, loop="value-based"),
+    "vdn": AlgorithmEntry(build=build_qmix, build_policy=build_value_policy, loop="value-based"),
+    "roma": AlgorithmEntry(build=build_roma, build_policy=build_roma_policy, loop="value-based"),
 }
 if set(ALGORITHMS) != set(ALGORITHM_NAMES):  # pragma: no cover - a learner added to one list only
     raise ImportError(f"learners {sorted(ALGORITHMS)} and algorithm specs {sorted(ALGORITHM_NAMES)} differ")

@@ -70,3 +70,7 @@ for _module in (
 def run() -> None:
     """Console-script entry point."""
     app()
+
+
+if __name__ == "__main__":  # python -m ldectl.cli.main
+    run()

@@ -4,7 +4,7 @@ Everything that trains, evaluates or builds an environment comes through here:
 
 - :func:`resolve_experiment`: what ``ldectl train`` trains. Precedence, lowest
   first: the :class:`ExperimentSpec` defaults, the ``--config`` file,
-  ``--algo`` (a new kind keeps the config's shared hyperparameters; the local
+  ``--algo`` (a new kind keeps the shared hyperparameters the config sets; the local
   critic's β, λ and reward restart from the new kind's defaults), a named
   preset, then every other flag. The result has its scenario and formation
   inline, so a run's ``spec.yaml`` is self-contained.
@@ -88,13 +88,15 @@ def resolve_experiment(config: Path | None, overrides: TrainOverrides | None = N
 
 
 def switch_algorithm(current: BaseModel, kind: str) -> BaseModel:
-    """The algorithm spec of ``kind`` keeping ``current``'s shared hyperparameters (and the GAT's shape between
-    GAT kinds); β, λ and the local reward belong to the local critic, so they restart from the new kind's defaults."""
+    """The algorithm spec of ``kind`` keeping the hyperparameters ``current`` sets explicitly that ``kind`` also has
+    (and the GAT's shape between GAT kinds); everything else takes the new kind's defaults, so a default experiment
+    switched to another learner gets that learner's defaults, not LDE-MADDPG's. β, λ and the local reward belong to
+    the local critic, so they restart from the new kind's defaults."""
     target = ALGORITHM_SPECS.get(kind)
     if target is None:
         raise UsageError(f"unknown algorithm {kind!r}", "--algo", f"use one of: {', '.join(ALGORITHM_NAMES)}")
     keep = set(target.model_fields) - {"kind"} - _LOCAL_CRITIC_FIELDS
-    data = {k: v for k, v in current.model_dump(mode="python").items() if k in keep}
+    data = {k: v for k, v in current.model_dump(mode="python", exclude_unset=True).items() if k in keep}
     try:
         return _algorithm_adapter.validate_python({"kind": kind, **data})
     except ValidationError as exc:

@@ -11,7 +11,9 @@ checkpoints switched off:
   with real transitions.
 
 The replay buffer is pre-filled with one batch of uniform random actions
-before timing, so every timed iteration pays for its updates.
+before timing, so every timed iteration pays for its updates. Each learner
+is timed in its own training loop (the registry's ``loop``); a loop only
+needs ``replay``, ``can_sample()`` and ``sample_batch()`` besides the lifecycle.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from typing import Any
 import torch
 
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
-from ldectl.training.offpolicy import OffPolicyTrainer
+from ldectl.training.lifecycle import TrainingLoop
+from ldectl.training.run import loop_for
 
 WARMUP_ITERATIONS = 3  # untimed loop iterations before each measurement (ours)
 
@@ -40,12 +43,18 @@ def _bench_spec(spec: ExperimentSpec, updates_per_step: float | None) -> Experim
     return spec.model_copy(update={"training": training, "budget": BudgetSpec(steps=10**12)})
 
 
-def _prefill(trainer: OffPolicyTrainer) -> None:
+def _loop(spec: ExperimentSpec, updates_per_step: float | None, device: str | None) -> Any:
+    """The spec's own training loop, set up for timing (a replay-based loop: see the module docstring)."""
+    trainer: TrainingLoop = loop_for(spec)(_bench_spec(spec, updates_per_step), device=device)
+    trainer.begin()
+    return trainer
+
+
+def _prefill(trainer: Any) -> None:
     """Fill the buffer with at least one minibatch of uniform random transitions (untimed)."""
-    batch = trainer.spec.algorithm.batch_size
     saved = trainer.spec.training.warmup_steps
     trainer.spec.training.warmup_steps = 10**12  # uniform actions, no updates
-    while len(trainer.replay) < batch:
+    while not trainer.can_sample():
         trainer.iteration()
     trainer.spec.training.warmup_steps = saved
 
@@ -59,8 +68,7 @@ def time_loop(
     spec: ExperimentSpec, frames: int, *, updates_per_step: float | None = None, device: str | None = None
 ) -> dict[str, Any]:
     """Run the training loop for at least ``frames`` frames; frames and updates per second."""
-    trainer = OffPolicyTrainer(_bench_spec(spec, updates_per_step), device=device)
-    trainer.begin()
+    trainer = _loop(spec, updates_per_step, device)
     _prefill(trainer)
     for _ in range(WARMUP_ITERATIONS):
         trainer.iteration()
@@ -86,11 +94,10 @@ def time_loop(
 
 def time_update(spec: ExperimentSpec, repeats: int, *, device: str | None = None) -> dict[str, Any]:
     """Milliseconds of one update at the spec's batch size (mean over ``repeats``)."""
-    trainer = OffPolicyTrainer(_bench_spec(spec, None), device=device)
-    trainer.begin()
+    trainer = _loop(spec, None, device)
     _prefill(trainer)
     batch = spec.algorithm.batch_size
-    sample = lambda: trainer.replay.sample(batch, trainer.generators["replay"])  # noqa: E731
+    sample = trainer.sample_batch
     trainer.algo.update(sample())
     _sync(trainer.device)
     start = time.perf_counter()
@@ -124,7 +131,7 @@ def bench_train(
     at_ratio = time_loop(spec, frames, updates_per_step=ratio, device=device)
     at_ratio |= {"updates_per_frames": [updates, per_frames]}
     update = time_update(spec, update_repeats, device=device)
-    probe = OffPolicyTrainer(_bench_spec(spec, None), device=device)
+    probe = loop_for(spec)(_bench_spec(spec, None), device=device)
     return {
         "algo": spec.algorithm.kind,
         "scenario": getattr(probe.scenario, "name", None) or "inline",

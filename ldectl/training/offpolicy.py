@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 
+from ldectl.algos.learner import Batch
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.store.checkpoint import Checkpoint
 from ldectl.store.registry import Run
@@ -88,14 +89,22 @@ class OffPolicyTrainer(TrainingLoop):
         self.after_step(result)
 
         # update
-        if c.frames >= t.warmup_steps and len(self.replay) >= self.spec.algorithm.batch_size:
+        if c.frames >= t.warmup_steps and self.can_sample():
             c.update_credit += t.updates_per_step
             while c.update_credit >= 1.0:
                 c.update_credit -= 1.0
-                self.add_update_stats(self.algo.update(self.replay.sample(self.spec.algorithm.batch_size, self.generators["replay"])))
+                self.add_update_stats(self.algo.update(self.sample_batch()))
 
         # log, evaluate, checkpoint
         self.log_eval_checkpoint_when_due({"replay_size": len(self.replay)})
+
+    def can_sample(self) -> bool:
+        """Whether the buffer holds a whole minibatch."""
+        return len(self.replay) >= self.spec.algorithm.batch_size
+
+    def sample_batch(self) -> Batch:
+        """One minibatch of ``batch_size`` transitions from the replay stream."""
+        return self.replay.sample(self.spec.algorithm.batch_size, self.generators["replay"])
 
     def exploration_record(self) -> dict[str, Any]:
         frames = self.counters.frames

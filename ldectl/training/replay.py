@@ -14,10 +14,17 @@ allocates ``min(capacity, max_bytes // bytes_per_transition)`` slots
 (``max_bytes`` default 4 GiB, ours) and reports both numbers; pass a larger
 ``max_bytes`` on a machine that has the memory, or ``obs_dtype=torch.float16``
 to halve the observation storage (samples come back as float32).
+
+Other learners store other rows: ``action_shape``/``action_dtype`` change the
+action column (the discrete learners keep one int64 index per drone), and
+``extra_fields`` adds named columns (a global state, the previous actions)
+that ``add`` then requires and :meth:`ReplayBuffer.rows` returns; the
+segments on disk carry every column.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import fields
 
 import torch
@@ -43,6 +50,9 @@ class ReplayBuffer:
         device: torch.device | str = "cpu",
         max_bytes: int = DEFAULT_MAX_BYTES,
         obs_dtype: torch.dtype = torch.float32,
+        action_shape: tuple[int, ...] | None = None,
+        action_dtype: torch.dtype = torch.float32,
+        extra_fields: Mapping[str, tuple[tuple[int, ...], torch.dtype]] | None = None,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"replay capacity {capacity} must be at least 1")
@@ -57,11 +67,16 @@ class ReplayBuffer:
         shapes = {f"obs/{name}": spec for name, spec in obs_shapes.items()}
         shapes |= {f"next_obs/{name}": spec for name, spec in obs_shapes.items()}
         shapes |= {
-            "actions": ((n, action_dims), torch.float32),
+            "actions": ((n, *(action_shape if action_shape is not None else (action_dims,))), action_dtype),
             "rewards": ((n,), torch.float32),
             "team_reward": ((), torch.float32),
             "terminated": ((), torch.bool),
         }
+        self.extra_keys = tuple(extra_fields or {})
+        clash = set(self.extra_keys) & set(shapes)
+        if clash:
+            raise ValueError(f"extra replay fields {sorted(clash)} clash with the standard ones")
+        shapes |= dict(extra_fields or {})
         self.bytes_per_transition = sum(
             torch.Size(shape).numel() * torch.empty((), dtype=dtype).element_size() for shape, dtype in shapes.values()
         )
@@ -90,16 +105,22 @@ class ReplayBuffer:
         team_reward: torch.Tensor,
         next_obs: Observation,
         terminated: torch.Tensor,
+        extra: Mapping[str, torch.Tensor] | None = None,
     ) -> None:
         """Store B transitions at once.
 
-        Observations (B, N, …), actions (B, N, A), reward (B, N), team_reward (B,), terminated (B,) bool.
+        Observations (B, N, …), actions (B, N, A), reward (B, N), team_reward (B,), terminated (B,) bool,
+        and every one of the ``extra_fields`` (B, …) in ``extra``.
 
         A batch larger than the capacity keeps only its last ``capacity`` rows.
         """
         rows = {f"obs/{name}": t for name, t in obs.tensors().items()}
         rows |= {f"next_obs/{name}": t for name, t in next_obs.tensors().items()}
         rows |= {"actions": actions, "rewards": reward, "team_reward": team_reward, "terminated": terminated}
+        given = dict(extra or {})
+        if set(given) != set(self.extra_keys):
+            raise ValueError(f"replay add: extra fields {sorted(given)} given, {sorted(self.extra_keys)} expected")
+        rows |= given
         b = actions.shape[0]
         for key, value in rows.items():
             expected = (b, *self._data[key].shape[1:])
@@ -127,7 +148,7 @@ class ReplayBuffer:
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer; add transitions first")
         index = torch.randint(0, self.size, (batch_size,), generator=generator, device=generator.device).to(self.device)
-        picked = {key: store[index] for key, store in self._data.items()}
+        picked = self.rows(index)
 
         def observation(prefix: str) -> Observation:
             return Observation(**{name: _as_float32(picked[f"{prefix}/{name}"]) for name in _OBS_FIELDS})
@@ -140,6 +161,11 @@ class ReplayBuffer:
             next_obs=observation("next_obs"),
             terminated=picked["terminated"],
         )
+
+    def rows(self, slots: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Every column at ring ``slots`` (…) int64, by key (``obs/…``, ``next_obs/…``, ``actions``, …, the extras)."""
+        slots = slots.to(self.device)
+        return {key: store[slots] for key, store in self._data.items()}
 
     def state_tensors(self) -> dict[str, torch.Tensor]:
         """The filled part of the ring and its cursor, for exact resume.

@@ -15,10 +15,11 @@ from ldectl.store.checkpoint import load_checkpoint
 from ldectl.store.registry import Registry, Run
 from ldectl.training.lifecycle import TrainingLoop, TrainObserver
 from ldectl.training.offpolicy import OffPolicyTrainer
+from ldectl.training.valuebased import ValueBasedTrainer
 
 logger = logging.getLogger(__name__)
 
-LOOPS: dict[str, type[TrainingLoop]] = {"off-policy": OffPolicyTrainer}
+LOOPS: dict[str, type[TrainingLoop]] = {"off-policy": OffPolicyTrainer, "value-based": ValueBasedTrainer}
 """The training loops by the name a learner's registry entry gives (``AlgorithmEntry.loop``)."""
 
 
