@@ -68,7 +68,7 @@ def parameters(module: torch.nn.Module) -> list[torch.Tensor]:
     return [p.detach().clone() for p in module.parameters()]
 
 
-@pytest.mark.parametrize("kind", sorted(ALGORITHMS))
+@pytest.mark.parametrize("kind", sorted(k for k, entry in ALGORITHMS.items() if entry.loop == "off-policy"))
 def test_one_update_changes_every_network_and_returns_finite_losses(kind: str) -> None:
     algo = learner(kind)
     before = {name: parameters(m) for name, m in algo.modules().items()}

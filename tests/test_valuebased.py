@@ -301,3 +301,18 @@ def test_hard_target_copy_every_interval():
     algo.update(random_batch(seed=2))
     for p, q in zip(algo.utility.parameters(), algo.target_utility.parameters(), strict=True):
         assert torch.equal(p, q)
+
+
+def test_the_docs_defaults_table_matches_the_models():
+    import importlib.util
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    loader = importlib.util.spec_from_file_location("gen_value_defaults", root / "scripts" / "gen_value_defaults.py")
+    module = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(module)
+    page = (root / "docs" / "value-based.md").read_text(encoding="utf-8")
+    found = re.search(r"<!-- value-defaults:start -->\n(.*?)<!-- value-defaults:end -->", page, re.S)
+    assert found, "docs/value-based.md lost its value-defaults markers"
+    assert found.group(1) == module.value_defaults_table(), "regenerate: python scripts/gen_value_defaults.py --write"

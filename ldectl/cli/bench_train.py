@@ -17,7 +17,7 @@ from ldectl.cli.common import JsonOption, emit_json, errors_to_exit, state
 def bench_train_command(
     ctx: typer.Context,
     config: Annotated[Path | None, typer.Option("--config", help="Experiment YAML [default: the default experiment].")] = None,
-    algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
+    algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg, maddpg, qmix, vdn or roma.")] = None,
     frames: Annotated[int, typer.Option("--frames", min=1, help="Timed frames per loop measurement.")] = 6_000,
     updates: Annotated[int, typer.Option("--updates", min=1, help="Updates per --per-frames frames (second figure).")] = 100,
     per_frames: Annotated[int, typer.Option("--per-frames", min=1, help="Frames per --updates updates.")] = 6_000,

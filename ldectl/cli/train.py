@@ -77,7 +77,7 @@ def train_command(
     config: Annotated[Path | None, typer.Option("--config", help="Experiment YAML; flags override its fields.")] = None,
     scenario: Annotated[str | None, typer.Option("--scenario", help="Shipped scenario name or YAML path.")] = None,
     formation: Annotated[str | None, typer.Option("--formation", help="Shipped formation name or YAML path.")] = None,
-    algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg or maddpg.")] = None,
+    algo: Annotated[str | None, typer.Option("--algo", help="lde-maddpg, gat-maddpg, maddpg, qmix, vdn or roma.")] = None,
     seed: Annotated[int | None, typer.Option("--seed", min=0, help="Experiment seed.")] = None,
     steps: Annotated[int | None, typer.Option("--steps", min=1, help="Budget in frames (with --resume: the new total).")] = None,
     episodes: Annotated[int | None, typer.Option("--episodes", min=1, help="Budget in finished episodes.")] = None,

@@ -20,6 +20,7 @@ ALGO_COLORS: dict[str, str] = {
     "coma": "#E69F00",  # orange
     "tarmac": "#F0E442",  # yellow
     "roma": "#8C564B",  # brown
+    "vdn": "#AA4499",  # purple, beside QMIX's reddish purple
     "straight": "#7F7F7F",  # grey
     "apf": "#4D4D4D",  # dark grey
     "cbf": "#A0A060",  # olive
@@ -35,6 +36,7 @@ ALGO_LABELS: dict[str, str] = {
     "coma": "COMA",
     "tarmac": "TarMAC",
     "roma": "ROMA",
+    "vdn": "VDN",
     "straight": "straight",
     "apf": "APF",
     "cbf": "CBF",

@@ -246,7 +246,7 @@ def _is_union_label(part: str) -> bool:
 
 
 _ALL_TAGS = set(FORMATION_KINDS) | set(SCENARIO_KINDS) | {
-    "static", "linear", "harmonic", "circular", "random_walk", "lde-maddpg", "gat-maddpg", "maddpg",
+    "static", "linear", "harmonic", "circular", "random_walk", "lde-maddpg", "gat-maddpg", "maddpg", "qmix", "vdn", "roma",
 }
 
 

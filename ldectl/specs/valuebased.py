@@ -17,7 +17,7 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from ldectl.specs.actions import DiscreteVelocitySpec
-from ldectl.specs.base import SpecModel
+from ldectl.specs.base import FieldError, SpecModel
 from ldectl.specs.shaping import ShapingSpec
 
 
@@ -101,12 +101,13 @@ class _ValueDecompositionSpec(SpecModel):
     @model_validator(mode="after")
     def _whole_sequences(self) -> _ValueDecompositionSpec:
         if self.batch_size % self.sequence_length:
-            raise ValueError(
+            raise FieldError(
+                "batch_size",
                 f"batch_size {self.batch_size} is not a multiple of sequence_length {self.sequence_length}; "
-                "give a batch of whole sequences"
+                "give a batch of whole sequences",
             )
         if self.epsilon_finish > self.epsilon_start:
-            raise ValueError(f"epsilon_finish {self.epsilon_finish} exceeds epsilon_start {self.epsilon_start}")
+            raise FieldError("epsilon_finish", f"epsilon_finish {self.epsilon_finish} exceeds epsilon_start {self.epsilon_start}")
         return self
 
 
@@ -120,7 +121,7 @@ class _MixingSpec(SpecModel):
     )
 
 
-class QmixSpec(_ValueDecompositionSpec, _MixingSpec):
+class QmixSpec(_MixingSpec, _ValueDecompositionSpec):
     """QMIX: shared per-drone utilities mixed by a monotonic network whose weights come from the global state."""
 
     kind: Literal["qmix"] = "qmix"
@@ -132,7 +133,7 @@ class VdnSpec(_ValueDecompositionSpec):
     kind: Literal["vdn"] = "vdn"
 
 
-class RomaSpec(_ValueDecompositionSpec, _MixingSpec):
+class RomaSpec(_MixingSpec, _ValueDecompositionSpec):
     """ROMA: QMIX with stochastic roles ρ_i ~ N(μ(o_i), σ²) that generate each drone's utility head."""
 
     kind: Literal["roma"] = "roma"
