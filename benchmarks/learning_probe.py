@@ -21,7 +21,7 @@ import torch
 
 from ldectl.sim.world import World
 from ldectl.specs.experiment import ExperimentSpec
-from ldectl.training.offpolicy import OffPolicyTrainer as Trainer
+from ldectl.training.run import loop_for
 
 QUANTILES = torch.tensor([0.1, 0.5, 0.9])
 
@@ -35,7 +35,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    trainer = Trainer(ExperimentSpec.model_validate(json.loads(args.spec)))
+    spec = ExperimentSpec.model_validate(json.loads(args.spec))
+    trainer = loop_for(spec)(spec)  # the learner's own training loop
     trainer.begin()
     start, seen = time.perf_counter(), 0
     while not trainer.budget_spent() and time.perf_counter() - start < args.seconds:

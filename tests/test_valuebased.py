@@ -316,3 +316,28 @@ def test_the_docs_defaults_table_matches_the_models():
     found = re.search(r"<!-- value-defaults:start -->\n(.*?)<!-- value-defaults:end -->", page, re.S)
     assert found, "docs/value-based.md lost its value-defaults markers"
     assert found.group(1) == module.value_defaults_table(), "regenerate: python scripts/gen_value_defaults.py --write"
+
+
+def test_action_lookahead_gives_each_commands_own_features_and_keeps_its_time_step():
+    from ldectl.nn.critics import neighbour_lookahead, slot_lookahead
+
+    algo = learner("qmix", seed=4)
+    lookahead = algo.utility.lookahead
+    assert lookahead is not None and lookahead.dims == 8
+    obs = random_obs(3, torch.Generator().manual_seed(9))
+    features = lookahead(obs)
+    table = algo.policy.table
+    assert features.shape == (3, N, table.shape[0], 8)
+    for u in (0, 7, 30):
+        command = table[u].expand(3, N, 3)
+        torch.testing.assert_close(features[:, :, u, :4], slot_lookahead(obs.self_features, command, dt=DT,
+                                                                           position_scale=10.0, fine_gain=10.0))
+        torch.testing.assert_close(features[:, :, u, 4:], neighbour_lookahead(
+            obs.neighbours, obs.neighbour_mask, command, dt=DT, position_scale=10.0, velocity_scale=10.0,
+            reach=2.0 * DRONE.safe_distance))
+    # a policy restored for evaluation takes the training time step from the checkpoint, not a default
+    trained = build_algorithm(spec("qmix"), DRONE, OBSERVATION, N, "cpu", seed=4, dt=0.05)
+    policy = build_algorithm_policy(spec("qmix"), DRONE, OBSERVATION)
+    policy.load_state_dict(trained.policy.state_dict(), strict=True)
+    assert float(policy.utilities.lookahead.dt) == 0.05
+    torch.testing.assert_close(policy(obs), trained.policy(obs))

@@ -17,10 +17,11 @@ from torch import nn
 from ldectl.algos.value_decomposition import ValueDecomposition
 from ldectl.errors import SpecError
 from ldectl.nn.actor import ActionSpace
+from ldectl.nn.critics import NEIGHBOUR_REACH
 from ldectl.nn.discrete import VelocityTable
 from ldectl.nn.mixers import QMixer, VDNMixer
-from ldectl.nn.utilities import GreedyPolicy, UtilityNetwork, build_utility_encoder
-from ldectl.specs.scenario import DroneSpec, ObservationSpec, ScenarioSpec
+from ldectl.nn.utilities import ActionLookahead, GreedyPolicy, UtilityNetwork, build_utility_encoder
+from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec, ScenarioSpec
 from ldectl.specs.valuebased import QmixSpec, RomaSpec, VdnSpec
 
 ValueSpec = QmixSpec | VdnSpec | RomaSpec
@@ -45,21 +46,37 @@ def check_velocity_set(spec: ValueSpec, scenario: ScenarioSpec) -> None:
         raise SpecError(str(exc), "algorithm.actions.speeds", "change the speeds of the discrete velocity set") from None
 
 
-def build_utility(spec: ValueSpec, observation: ObservationSpec, num_actions: int) -> nn.Module:
-    """The shared utility network of QMIX and VDN."""
-    encoder = build_utility_encoder(
+def build_lookahead(
+    spec: ValueSpec, drone: DroneSpec, observation: ObservationSpec, table: VelocityTable, dt: float | None
+) -> ActionLookahead | None:
+    """The per-action lookahead of ``spec.utility_lookahead`` (None without parts). ``dt`` None (a policy
+    about to load a checkpoint, which carries the time step it was trained with) takes the default time step."""
+    if not spec.utility_lookahead:
+        return None
+    return ActionLookahead(
+        table.table, spec.utility_lookahead, dt=dt if dt is not None else EpisodeSpec().dt,
+        position_scale=observation.position_scale, velocity_scale=observation.velocity_scale,
+        fine_gain=spec.slot_fine_gain, reach=NEIGHBOUR_REACH * drone.safe_distance,
+    )
+
+
+def build_encoder(spec: ValueSpec, observation: ObservationSpec) -> nn.Module:
+    """The observation encoder of ``spec.encoder``."""
+    return build_utility_encoder(
         spec.encoder, spec.embed_dim, gat_layers=spec.gat_layers, gat_heads=spec.gat_heads, own_velocity=spec.own_velocity,
         fine_gain=spec.slot_fine_gain, max_neighbours=observation.max_neighbours, max_obstacles=observation.max_obstacles,
     )
-    return UtilityNetwork(encoder, spec.embed_dim, spec.utility_hidden, num_actions)
 
 
 def build_value_policy(
-    spec: QmixSpec | VdnSpec, drone: DroneSpec, observation: ObservationSpec, device: torch.device | str = "cpu"
+    spec: QmixSpec | VdnSpec, drone: DroneSpec, observation: ObservationSpec, device: torch.device | str = "cpu",
+    *, dt: float | None = None,
 ) -> GreedyPolicy:
     """A fresh greedy policy of the spec's shape, to load a checkpoint's ``policy`` state into."""
     table = velocity_table(spec, drone)
-    return GreedyPolicy(build_utility(spec, observation, table.size), table, ActionSpace.from_drone(drone)).to(device)
+    utility = UtilityNetwork(build_encoder(spec, observation), spec.embed_dim, spec.utility_hidden, table.size,
+                             build_lookahead(spec, drone, observation, table, dt))
+    return GreedyPolicy(utility, table, ActionSpace.from_drone(drone)).to(device)
 
 
 def build_mixer(spec: ValueSpec) -> nn.Module:
@@ -79,8 +96,8 @@ def build_qmix(
     seed: int | None = None,
     dt: float,
 ) -> ValueDecomposition:
-    """The QMIX or VDN learner of ``spec``; the mixer works for any ``num_agents`` and the time step ``dt``
-    does not enter the update.
+    """The QMIX or VDN learner of ``spec``; the mixer works for any ``num_agents``, the time step ``dt``
+    enters the utilities' lookahead only.
 
     With ``seed`` the initial weights come from ``torch.manual_seed(seed)``
     without touching the global RNG; weights are drawn on the CPU, so a seed
@@ -91,7 +108,7 @@ def build_qmix(
     with torch.random.fork_rng(devices=[], enabled=seed is not None):
         if seed is not None:
             torch.manual_seed(seed)
-        policy = build_value_policy(spec, drone, observation)
+        policy = build_value_policy(spec, drone, observation, dt=dt)
         mixer = build_mixer(spec)
     return ValueDecomposition(
         kind=spec.kind, policy=policy.to(device), mixer=mixer.to(device), gamma=spec.gamma, lr=spec.lr,

@@ -40,11 +40,11 @@ import torch
 import torch.nn.functional as F
 from torch.distributions import Normal, kl_divergence
 
-from ldectl.algos.qmix import build_mixer, velocity_table
+from ldectl.algos.qmix import build_encoder, build_lookahead, build_mixer, velocity_table
 from ldectl.algos.value_decomposition import SequenceBatch, ValueDecomposition
 from ldectl.nn.actor import ActionSpace
 from ldectl.nn.roles import Dissimilarity, RolePosterior, RoleSample, RoleUtility
-from ldectl.nn.utilities import GreedyPolicy, build_utility_encoder
+from ldectl.nn.utilities import GreedyPolicy
 from ldectl.sim.types import Observation
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 from ldectl.specs.valuebased import RomaSpec
@@ -127,21 +127,17 @@ class Roma(ValueDecomposition):
         return loss, torch.where(pairs, mi, zero).sum() / count, torch.where(pairs, dis, zero).sum() / count
 
 
-def build_role_utility(spec: RomaSpec, observation: ObservationSpec, num_actions: int) -> RoleUtility:
-    encoder = build_utility_encoder(
-        spec.encoder, spec.embed_dim, gat_layers=spec.gat_layers, gat_heads=spec.gat_heads, own_velocity=spec.own_velocity,
-        fine_gain=spec.slot_fine_gain, max_neighbours=observation.max_neighbours, max_obstacles=observation.max_obstacles,
-    )
-    return RoleUtility(encoder, spec.embed_dim, spec.utility_hidden, num_actions, latent_dim=spec.latent_dim,
-                       role_hidden=spec.role_hidden, var_floor=spec.var_floor)
-
-
 def build_roma_policy(
-    spec: RomaSpec, drone: DroneSpec, observation: ObservationSpec, device: torch.device | str = "cpu"
+    spec: RomaSpec, drone: DroneSpec, observation: ObservationSpec, device: torch.device | str = "cpu",
+    *, dt: float | None = None,
 ) -> GreedyPolicy:
     """A fresh greedy policy (role means) of the spec's shape, to load a checkpoint's ``policy`` state into."""
     table = velocity_table(spec, drone)
-    return GreedyPolicy(build_role_utility(spec, observation, table.size), table, ActionSpace.from_drone(drone)).to(device)
+    utility = RoleUtility(
+        build_encoder(spec, observation), spec.embed_dim, spec.utility_hidden, table.size, latent_dim=spec.latent_dim,
+        role_hidden=spec.role_hidden, var_floor=spec.var_floor, lookahead=build_lookahead(spec, drone, observation, table, dt),
+    )
+    return GreedyPolicy(utility, table, ActionSpace.from_drone(drone)).to(device)
 
 
 def build_roma(
@@ -160,7 +156,7 @@ def build_roma(
     with torch.random.fork_rng(devices=[], enabled=seed is not None):
         if seed is not None:
             torch.manual_seed(seed)
-        policy = build_roma_policy(spec, drone, observation)
+        policy = build_roma_policy(spec, drone, observation, dt=dt)
         mixer = build_mixer(spec)
         posterior = RolePosterior(spec.embed_dim, policy.table.shape[0], latent_dim=spec.latent_dim,
                                   role_hidden=spec.role_hidden, var_floor=spec.var_floor)

@@ -5,7 +5,9 @@ distribution N(μ(z_i), σ²(z_i)) with σ² = max(exp(·), var_floor) per
 dimension; a role ρ_i passes a small net and then two linear maps that
 *generate* the last layer of the drone's utility head, W(ρ_i) (H × U) and
 b(ρ_i) (U), so Q_i(o_i, ·) = h_iᵀ W(ρ_i) + b(ρ_i) with h_i a ReLU layer over
-z_i. Its deterministic forward flies the role means (what evaluation uses);
+z_i, plus the per-action lookahead term of
+:class:`~ldectl.nn.utilities.UtilityNetwork` when one is given (ours). Its
+deterministic forward flies the role means (what evaluation uses);
 :meth:`RoleUtility.sample` draws ρ_i = μ + σ·ε for a given standard normal ε.
 
 ``RolePosterior``: the variational estimator q_ξ(ρ_i | trajectory) of the
@@ -33,6 +35,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ldectl.nn.mlp import mlp
+from ldectl.nn.utilities import ActionLookahead, lookahead_term
 from ldectl.sim.types import Observation
 
 
@@ -67,7 +70,7 @@ class RoleUtility(nn.Module):
 
     def __init__(
         self, encoder: nn.Module, embed_dim: int, hidden: Sequence[int], num_actions: int, *, latent_dim: int,
-        role_hidden: int, var_floor: float,
+        role_hidden: int, var_floor: float, lookahead: ActionLookahead | None = None,
     ) -> None:
         super().__init__()
         self.encoder = encoder
@@ -79,28 +82,31 @@ class RoleUtility(nn.Module):
         self.bias_head = nn.Linear(role_hidden, num_actions)
         self.num_actions, self.width = num_actions, width
         self.latent_dim, self.var_floor = latent_dim, var_floor
+        self.lookahead = lookahead
+        self.feature_weights = nn.Linear(width, lookahead.dims) if lookahead is not None and lookahead.dims else None
 
     def role_distribution(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and variance (B, N, d) of the roles of embeddings z (B, N, E)."""
         return gaussian_params(self.role_net(z), self.var_floor)
 
-    def utilities_of(self, z: torch.Tensor, roles: torch.Tensor) -> torch.Tensor:
-        """Utilities (B, N, U) of embeddings z (B, N, E) under roles (B, N, d)."""
+    def utilities_of(self, obs: Observation, z: torch.Tensor, roles: torch.Tensor) -> torch.Tensor:
+        """Utilities (B, N, U) of observations with embeddings z (B, N, E) under roles (B, N, d)."""
         h = self.trunk(z)  # (B, N, H)
         code = self.latent_net(roles)
         weight = self.weight_head(code).unflatten(-1, (self.width, self.num_actions))  # (B, N, H, U)
-        return (h.unsqueeze(-2) @ weight).squeeze(-2) + self.bias_head(code)
+        q = (h.unsqueeze(-2) @ weight).squeeze(-2) + self.bias_head(code)
+        return q + lookahead_term(self.lookahead, self.feature_weights, obs, h)
 
     def sample(self, obs: Observation, noise: torch.Tensor) -> RoleSample:
         z = self.encoder(obs)
         mean, var = self.role_distribution(z)
         roles = mean + var.sqrt() * noise
-        return RoleSample(self.utilities_of(z, roles), mean, var, roles, z)
+        return RoleSample(self.utilities_of(obs, z, roles), mean, var, roles, z)
 
     def forward(self, obs: Observation) -> torch.Tensor:
         z = self.encoder(obs)
         mean, _ = self.role_distribution(z)
-        return self.utilities_of(z, mean)
+        return self.utilities_of(obs, z, mean)
 
 
 class RolePosterior(nn.Module):

@@ -50,17 +50,28 @@ class _ValueDecompositionSpec(SpecModel):
         default_factory=lambda: [64], min_length=1,
         description="Hidden widths between the embedding and the utilities Q_i(o_i, ·) (pymarl's agent width 64).",
     )
+    utility_lookahead: list[Literal["progress", "slot", "neighbours"]] = Field(
+        default_factory=lambda: ["progress", "slot", "neighbours"],
+        description=(
+            "Per-action features the utilities read, where each discrete command takes the drone one step ahead: "
+            "`progress`, the step's approach to the slot over the longest step; `slot`, the slot offset x − dt·v_a; "
+            "`neighbours`, the sensed neighbours' offsets r + dt·(v_j − v_a) within 2·d_safe; added as a learnt "
+            "linear term to every action's utility (ours, the counterpart of the MADDPG family's critic_lookahead; "
+            "[] for pymarl's plain head)."
+        ),
+    )
     gamma: float = Field(default=0.99, gt=0.0, le=1.0, description="Discount γ (pymarl).")
     lr: float = Field(default=1e-3, gt=0.0, description="Adam learning rate of utilities and mixer (pymarl2).")
     batch_size: int = Field(
-        default=128, ge=1,
+        default=64, ge=1,
         description=(
-            "Transitions per update, batch_size / sequence_length sequences of one environment each (pymarl2's 128, "
-            "which counts episodes; ours counts transitions)."
+            "Transitions per update, batch_size / sequence_length sequences of one environment each (ours: pymarl2 "
+            "takes 128 episodes; 64 transitions at training.updates_per_step per batched step is what a 2-core CPU "
+            "trains in minutes, the MADDPG family's batch)."
         ),
     )
     sequence_length: int = Field(
-        default=8, ge=1,
+        default=4, ge=1,
         description=(
             "Consecutive steps of one environment per sampled sequence, the horizon of the λ-returns; 1 gives "
             "one-step targets (ours: pymarl samples whole episodes, up to 400 steps here)."
@@ -100,6 +111,8 @@ class _ValueDecompositionSpec(SpecModel):
 
     @model_validator(mode="after")
     def _whole_sequences(self) -> _ValueDecompositionSpec:
+        if len(set(self.utility_lookahead)) != len(self.utility_lookahead):
+            raise FieldError("utility_lookahead", f"utility_lookahead {self.utility_lookahead} repeats an entry; give each part once")
         if self.batch_size % self.sequence_length:
             raise FieldError(
                 "batch_size",
