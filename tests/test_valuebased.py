@@ -323,16 +323,22 @@ def test_action_lookahead_gives_each_commands_own_features_and_keeps_its_time_st
 
     algo = learner("qmix", seed=4)
     lookahead = algo.utility.lookahead
-    assert lookahead is not None and lookahead.dims == 8
+    assert lookahead is not None and lookahead.parts == ("progress", "slot", "neighbours") and lookahead.dims == 9
     obs = random_obs(3, torch.Generator().manual_seed(9))
     features = lookahead(obs)
     table = algo.policy.table
-    assert features.shape == (3, N, table.shape[0], 8)
+    assert features.shape == (3, N, table.shape[0], 9)
+    # progress: 0 for hover; a 10 m/s step straight at a slot 50 m away gains its whole length, 1 m
+    assert features[..., 0, 0].abs().max() == 0.0
+    far = replace(obs, self_features=torch.zeros(3, N, 12).index_fill_(-1, torch.tensor([3]), 5.0))  # slot 50 m along +x
+    toward = int(table[:, 0].argmax())  # the +x command at 10 m/s
+    assert lookahead(far)[0, 0, toward, 0].item() == pytest.approx(1.0, abs=1e-5)
+    assert lookahead(far)[0, 0, :, 0].max().item() == pytest.approx(1.0, abs=1e-5)
     for u in (0, 7, 30):
         command = table[u].expand(3, N, 3)
-        torch.testing.assert_close(features[:, :, u, :4], slot_lookahead(obs.self_features, command, dt=DT,
-                                                                           position_scale=10.0, fine_gain=10.0))
-        torch.testing.assert_close(features[:, :, u, 4:], neighbour_lookahead(
+        torch.testing.assert_close(features[:, :, u, 1:5], slot_lookahead(obs.self_features, command, dt=DT,
+                                                                            position_scale=10.0, fine_gain=10.0))
+        torch.testing.assert_close(features[:, :, u, 5:], neighbour_lookahead(
             obs.neighbours, obs.neighbour_mask, command, dt=DT, position_scale=10.0, velocity_scale=10.0,
             reach=2.0 * DRONE.safe_distance))
     # a policy restored for evaluation takes the training time step from the checkpoint, not a default
