@@ -62,7 +62,7 @@ def _show(value: Any) -> str:
 
 
 Scope = tuple[tuple[str, ...], str]  # (the kinds of the innermost union above a field, the kind it sits in)
-Rows = dict[tuple[str, str], dict[str, Any]]  # (spec, field path) -> default, meaning, the kinds it is in
+Rows = dict[tuple[str, str, str], dict[str, Any]]  # (spec, field path, default) -> default, meaning, the kinds it is in
 
 
 def _walk(spec: str, models: list[type[BaseModel]], prefix: str, rows: Rows, scope: Scope | None) -> None:
@@ -75,8 +75,9 @@ def _walk(spec: str, models: list[type[BaseModel]], prefix: str, rows: Rows, sco
             if (spec, path) in SKIP:
                 continue
             if field.description and OURS.search(field.description) and not field.is_required():
-                fresh = {"default": _show(_default(field)), "meaning": field.description, "in": set()}
-                row = rows.setdefault((spec, path), fresh)
+                default = _show(_default(field))
+                fresh = {"default": default, "meaning": field.description, "in": set()}
+                row = rows.setdefault((spec, path, default), fresh)  # kinds with another default get their own row
                 row["scope"] = here
                 if here is not None:
                     row["in"].add(here[1])
@@ -93,7 +94,7 @@ def defaults_table() -> str:
     _walk("formation", _members(FormationSpec), "", rows, None)
     _walk("experiment", [ExperimentSpec], "", rows, None)
     lines = ["| spec | field | default | meaning |", "|---|---|---|---|"]
-    for (spec, path), row in rows.items():
+    for (spec, path, _), row in rows.items():
         field = f"`{path}`"
         if row["scope"] is not None and set(row["scope"][0]) != row["in"]:
             field += " (" + ", ".join(k for k in row["scope"][0] if k in row["in"]) + ")"

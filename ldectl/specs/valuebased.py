@@ -104,8 +104,8 @@ class _ValueDecompositionSpec(SpecModel):
         default_factory=_value_shaping,
         description=(
             "Potential-based progress shaping added per drone to the common reward the TD targets use (ours; "
-            "zero gains disable it). far_gain 0.05 ≈ w_g/(N·L·(1 − γ)) for diamond-9 on s7: hovering far away then "
-            "earns about what the global term costs it."
+            "zero gains disable it). far_gain 0.05 ≈ w_g/(N·L·(1 − γ)) for diamond-9 on s7: its slope term alone pays "
+            "a drone hovering far away about what the global term costs it."
         ),
     )
 
