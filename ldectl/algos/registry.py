@@ -33,7 +33,9 @@ from ldectl.algos.controllers import CONTROLLERS
 from ldectl.algos.learner import Learner
 from ldectl.algos.maddpg_family import build_maddpg_family, build_maddpg_group, build_policy
 from ldectl.algos.mappo import build_gaussian_policy, build_ppo
+from ldectl.algos.qmix import build_qmix, build_value_policy
 from ldectl.algos.rollout import OnPolicyLearner
+from ldectl.algos.roma import build_roma, build_roma_policy
 from ldectl.algos.tarmac import build_tarmac, build_tarmac_policy
 from ldectl.specs.experiment import ALGORITHM_NAMES
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
@@ -61,6 +63,9 @@ ALGORITHMS: dict[str, AlgorithmEntry] = {
     "ippo": AlgorithmEntry(build=build_ppo, build_policy=build_gaussian_policy, loop="on-policy"),
     "tarmac": AlgorithmEntry(build=build_tarmac, build_policy=build_tarmac_policy, loop="on-policy"),
     "coma": AlgorithmEntry(build=build_coma, build_policy=build_coma_policy, loop="on-policy"),
+    "qmix": AlgorithmEntry(build=build_qmix, build_policy=build_value_policy, loop="value-based"),
+    "vdn": AlgorithmEntry(build=build_qmix, build_policy=build_value_policy, loop="value-based"),
+    "roma": AlgorithmEntry(build=build_roma, build_policy=build_roma_policy, loop="value-based"),
 }
 if set(ALGORITHMS) != set(ALGORITHM_NAMES):  # pragma: no cover - a learner added to one list only
     raise ImportError(f"learners {sorted(ALGORITHMS)} and algorithm specs {sorted(ALGORITHM_NAMES)} differ")

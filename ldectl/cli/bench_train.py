@@ -77,7 +77,7 @@ def _table(f: dict[str, Any]) -> Table:
         return table
     table.add_row(f"one update (batch {u['batch_size']}, N={u['num_agents']}): {u['fastest_update_ms']:.1f} ms", "-", "-",
                   "-", f"{1000.0 / u['update_ms']:,.2f}")
-    split = ", ".join(f"{part} {ms:.1f}" for part, ms in u["split_ms"].items())
+    split = ", ".join(f"{part} {ms:.1f}" for part, ms in u["split_ms"].items()) or "-"
     table.caption = (f"update parts (ms): {split}; matmuls {u['matmul_gflop']:.2f} GFLOP at "
                      f"{u['matmul_gflop_per_s']:.0f} GFLOP/s (a {'×'.join(map(str, SGEMM))} sgemm: "
                      f"{u['sgemm_gflop_per_s']:.0f} GFLOP/s); threads from {f.get('threads_source', '-')}")

@@ -18,6 +18,7 @@ from ldectl.specs.limits import MAX_BATCH, MAX_LAYER_WIDTH, MAX_LAYERS, MAX_MINI
 from ldectl.specs.onpolicy import ComaSpec, IppoSpec, MappoSpec, TarmacSpec
 from ldectl.specs.scenario import DroneSpec, ScenarioSpec
 from ldectl.specs.shaping import ShapingSpec
+from ldectl.specs.valuebased import QmixSpec, RomaSpec, VdnSpec
 
 LayerWidth = Annotated[int, Field(ge=1, le=MAX_LAYER_WIDTH)]
 
@@ -138,12 +139,15 @@ class MaddpgSpec(_OffPolicySpec):
 
 
 AlgorithmSpec = Annotated[
-    LdeMaddpgSpec | GatMaddpgSpec | MaddpgSpec | MappoSpec | IppoSpec | TarmacSpec | ComaSpec, Field(discriminator="kind")
+    LdeMaddpgSpec | GatMaddpgSpec | MaddpgSpec | MappoSpec | IppoSpec | TarmacSpec | ComaSpec | QmixSpec | VdnSpec | RomaSpec,
+    Field(discriminator="kind"),
 ]
 
 ALGORITHM_SPECS: dict[str, type[SpecModel]] = {
     model.model_fields["kind"].default: model
-    for model in (LdeMaddpgSpec, GatMaddpgSpec, MaddpgSpec, MappoSpec, IppoSpec, TarmacSpec, ComaSpec)
+    for model in (
+        LdeMaddpgSpec, GatMaddpgSpec, MaddpgSpec, MappoSpec, IppoSpec, TarmacSpec, ComaSpec, QmixSpec, VdnSpec, RomaSpec
+    )
 }
 """Every learner's spec model by its ``kind``: the one list of algorithm names (``--algo``, specs, registry)."""
 ALGORITHM_NAMES: tuple[str, ...] = tuple(ALGORITHM_SPECS)

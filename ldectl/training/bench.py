@@ -16,7 +16,10 @@ a short warm-up and with evaluation and checkpoints switched off:
   rate a plain 4608×256×256 sgemm reaches in the same process beside it.
 
 The replay buffer is pre-filled with one batch of uniform random actions
-before timing, so every timed iteration pays for its updates.
+before timing, so every timed iteration pays for its updates. Each
+replay-based learner is timed in its own training loop (the registry's
+``loop``: off-policy or value-based); the parts of one update are the MADDPG
+family's only.
 
 On-policy learners (MAPPO, IPPO, TarMAC, COMA) collect a rollout and then
 learn from it, so their figures are: the loop (rollouts and their updates),
@@ -37,9 +40,9 @@ from ldectl.algos.learner import Batch
 from ldectl.algos.registry import algorithm_entry
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.training.lifecycle import TrainingLoop
-from ldectl.training.offpolicy import OffPolicyTrainer
 from ldectl.training.offpolicy_group import OffPolicyGroup
 from ldectl.training.onpolicy import OnPolicyTrainer
+from ldectl.training.run import loop_for
 
 WARMUP_ITERATIONS = 3  # untimed loop iterations before each measurement (ours)
 SGEMM_SHAPE = (4608, 256, 256)  # rows × inner × columns of the reference product: a batch-512 layer of 9 drones
@@ -65,10 +68,9 @@ def _bench_spec(spec: ExperimentSpec, updates_per_step: float | None) -> Experim
 def _prefill(trainer: Any) -> None:
     """Fill the buffer(s) with at least one minibatch of uniform random transitions (untimed)."""
     members: list[Any] = getattr(trainer, "members", [trainer])
-    batch = members[0].spec.algorithm.batch_size
     for m in members:
         m.spec.training.warmup_steps = 10**12  # uniform actions, no updates
-    while len(members[0].replay) < batch:
+    while not members[0].can_sample():
         trainer.iteration()
     for m in members:
         m.spec.training.warmup_steps = 0
@@ -96,7 +98,7 @@ def time_loop(
     trainer: Any = (
         OffPolicyGroup([bench.model_copy(update={"seed": s}) for s in range(seeds)], device=device,
                        member_options=[{"replay_capacity": capacity}] * seeds)
-        if seeds > 1 else OffPolicyTrainer(bench, device=device, replay_capacity=capacity)
+        if seeds > 1 else loop_for(spec)(bench, device=device, replay_capacity=capacity)
     )
     trainer.begin()
     _prefill(trainer)
@@ -228,11 +230,11 @@ def sgemm_gflop_per_s(device: torch.device, repeats: int = 10) -> float:
 
 def time_update(spec: ExperimentSpec, repeats: int, *, device: str | None = None) -> dict[str, Any]:
     """One update at the spec's batch size: the fastest of ``repeats`` and the mean, its parts, its matmul work."""
-    trainer = OffPolicyTrainer(_bench_spec(spec, None), device=device, replay_capacity=_capacity(spec, 0))
+    trainer = loop_for(spec)(_bench_spec(spec, None), device=device, replay_capacity=_capacity(spec, 0))
     trainer.begin()
     _prefill(trainer)
     batch_size = spec.algorithm.batch_size
-    batch = trainer.replay.sample(batch_size, trainer.generators["replay"])
+    batch = trainer.sample_batch()
     learner, dev = trainer.algo, trainer.device
     learner.update(batch)
     _sync(dev)
@@ -243,12 +245,13 @@ def time_update(spec: ExperimentSpec, repeats: int, *, device: str | None = None
     mean_s = (time.perf_counter() - start) / repeats
     cpu_ms = 1000.0 * (time.process_time() - cpu_start) / repeats  # every thread's time: steadier on a shared machine
     fastest = _best_ms(lambda: learner.update(batch), repeats, dev)
-    sample_ms = _best_ms(lambda: trainer.replay.sample(batch_size, trainer.generators["replay"]), repeats, dev)
+    sample_ms = _best_ms(trainer.sample_batch, repeats, dev)
     gflop = matmul_gflop(lambda: learner.update(batch))
     return {
         "batch_size": batch_size, "num_agents": trainer.world.num_agents, "update_ms": 1000 * mean_s,
         "fastest_update_ms": fastest, "cpu_ms_per_update": cpu_ms, "sample_ms": sample_ms, "repeats": repeats,
-        "split_ms": update_split(learner, batch.with_members(), repeats, dev),
+        # the parts of an update are the MADDPG family's (value-based learners: none)
+        "split_ms": update_split(learner, batch.with_members(), repeats, dev) if isinstance(batch, Batch) else {},
         "matmul_gflop": gflop, "matmul_gflop_per_s": gflop / (fastest / 1000.0),
         "sgemm_gflop_per_s": sgemm_gflop_per_s(dev),
     }
@@ -281,7 +284,7 @@ def bench_train(
     at_ratio |= {"updates_per_frames": [updates, per_frames]}
     group = time_loop(spec, frames, device=device, seeds=seeds) if seeds > 1 else None
     update = time_update(spec, update_repeats, device=device)
-    probe = OffPolicyTrainer(_bench_spec(spec, None), device=device, replay_capacity=1)
+    probe = loop_for(spec)(_bench_spec(spec, None), device=device, replay_capacity=_capacity(spec, 0))
     return {
         "algo": spec.algorithm.kind,
         "loop": "off-policy",

@@ -28,10 +28,13 @@ from ldectl.store.registry import Registry, Run
 from ldectl.training.lifecycle import TrainingLoop, TrainObserver
 from ldectl.training.offpolicy import OffPolicyTrainer
 from ldectl.training.onpolicy import OnPolicyTrainer
+from ldectl.training.valuebased import ValueBasedTrainer
 
 logger = logging.getLogger(__name__)
 
-LOOPS: dict[str, type[TrainingLoop]] = {"off-policy": OffPolicyTrainer, "on-policy": OnPolicyTrainer}
+LOOPS: dict[str, type[TrainingLoop]] = {
+    "off-policy": OffPolicyTrainer, "on-policy": OnPolicyTrainer, "value-based": ValueBasedTrainer,
+}
 """The training loops by the name a learner's registry entry gives (``AlgorithmEntry.loop``)."""
 
 
