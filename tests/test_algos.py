@@ -14,7 +14,7 @@ from ldectl.algos.registry import ALGORITHMS, build_algorithm
 from ldectl.sim.types import Observation
 from ldectl.specs.experiment import AlgorithmSpec
 from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec
-from ldectl.store.checkpoint import join_state, split_state
+from ldectl.store.state_tensors import join_state, split_state
 from ldectl.training.replay import ReplayBuffer
 
 N, K, M = 4, 3, 2

@@ -24,7 +24,7 @@ from ldectl.sim.types import Observation
 from ldectl.specs.experiment import AlgorithmSpec
 from ldectl.specs.onpolicy import ComaSpec, MappoSpec
 from ldectl.specs.scenario import REWARD_TERMS, DroneSpec, EpisodeSpec, ObservationSpec
-from ldectl.store.checkpoint import join_state, split_state
+from ldectl.store.state_tensors import join_state, split_state
 
 K, M = 3, 2
 DRONE = DroneSpec()

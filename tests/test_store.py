@@ -20,16 +20,10 @@ from torch import nn
 
 from ldectl.errors import CheckpointError, RunNotFoundError, UsageError
 from ldectl.store import checkpoint as checkpoint_module
-from ldectl.store.checkpoint import (
-    join_state,
-    load_checkpoint,
-    restore_rng_state,
-    rng_state_tensors,
-    save_checkpoint,
-    split_state,
-)
+from ldectl.store.checkpoint import load_checkpoint, save_checkpoint
 from ldectl.store.durable import atomic_replace, atomic_write_text
 from ldectl.store.registry import RUN_ID_RE, Registry, Run
+from ldectl.store.state_tensors import join_state, restore_rng_state, rng_state_tensors, split_state
 
 SPEC = "algo: lde-maddpg\nscenario: s7\nformation: diamond-9\n"
 

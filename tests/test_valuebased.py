@@ -19,7 +19,7 @@ from ldectl.specs import load_formation, load_scenario
 from ldectl.specs.experiment import AlgorithmSpec
 from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec
 from ldectl.specs.valuebased import QmixSpec
-from ldectl.store.checkpoint import join_state, split_state
+from ldectl.store.state_tensors import join_state, split_state
 from ldectl.training.valuebased import EpsilonSchedule
 
 N, K, M = 4, 3, 2

@@ -10,7 +10,7 @@ through a method here.
 State. :meth:`Learner.state_dict` is one nested mapping (networks' state
 dicts, optimisers' state dicts, counters) of tensors and plain values; the
 store flattens it into named tensors plus a JSON skeleton
-(:func:`ldectl.store.checkpoint.split_state`) and rebuilds it exactly, the
+(:func:`ldectl.store.state_tensors.split_state`) and rebuilds it exactly, the
 one serialisation mechanism of checkpoints. :attr:`Learner.policy` is what an
 evaluation flies, and its ``state_dict`` is all a checkpoint needs for that.
 """

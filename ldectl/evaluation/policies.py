@@ -30,8 +30,9 @@ from ldectl.sim.types import Observation
 from ldectl.specs import ExperimentSpec, load_scenario
 from ldectl.specs.defaults import DEFAULT_EVAL_EPISODES, DEFAULT_FORMATION, DEFAULT_SCENARIO
 from ldectl.specs.resolve import spec_from_text
-from ldectl.store.checkpoint import TRAINING_CHECKPOINT, Checkpoint, join_state, load_checkpoint
+from ldectl.store.checkpoint import TRAINING_CHECKPOINT, Checkpoint, load_checkpoint
 from ldectl.store.registry import Registry, Run
+from ldectl.store.state_tensors import join_state
 
 DEFAULT_EPISODES = DEFAULT_EVAL_EPISODES
 RANDOM_SCENARIO = "random"

@@ -1,8 +1,9 @@
 """HDF5 checkpoints: the one file format that holds a run's restorable state.
 
-This module owns the on-disk layout of a checkpoint, writing it atomically,
-verifying it on load, and turning torch state (module state dicts, optimiser
-state, RNG state) into named tensors and back without pickle.
+This module owns the on-disk layout of a checkpoint, writing it atomically
+and verifying it on load; :mod:`ldectl.store.state_tensors` turns torch state
+(module state dicts, optimiser state, RNG state) into the named tensors it
+holds and back, without pickle.
 
 Layout (``format_version`` 1.x)::
 
@@ -28,7 +29,6 @@ import secrets
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import h5py
 import numpy as np
@@ -41,6 +41,7 @@ from ldectl.store.disk import writing
 from ldectl.store.durable import fsync_dir, fsync_file
 from ldectl.store.faults import fault_point
 from ldectl.store.hdf5_checks import check_declared_size
+from ldectl.store.state_tensors import FIX_DAMAGED, NAME_PART
 
 FORMAT_NAME = "ldectl.checkpoint"
 FORMAT_VERSION = "1.0"
@@ -48,16 +49,12 @@ TRAINING_CHECKPOINT = "training"  # the ``kind`` attribute of a run's checkpoint
 
 AttrValue = str | int | float | bool
 _RESERVED_ATTRS = frozenset({"format", "format_version", "ldectl_version", "content_sha256"})
-_NAME_PART = re.compile(r"^[A-Za-z0-9_.:+-]+\Z")
 _BLOB_NAME = re.compile(r"^[A-Za-z0-9_.-]{1,128}\Z")
 _VERSION = re.compile(r"^(\d+)\.(\d+)\Z")
 _TENSOR_KINDS = frozenset("biufc")  # bool, signed, unsigned, float, complex
 _HASH_DOMAIN = b"ldectl.checkpoint.content/1"
 
 _WRITING = {TRAINING_CHECKPOINT: "a checkpoint", "replay-segment": "a replay segment"}
-_FIX_DAMAGED = (
-    "restore the file from a backup, or use an older checkpoint with --checkpoint step_N (listed by `ldectl runs show RUN_ID`)"
-)
 
 
 @dataclass
@@ -174,7 +171,7 @@ def _to_array(key: str, value: torch.Tensor | np.ndarray) -> np.ndarray:
 def _check_keys(arrays: Mapping[str, np.ndarray]) -> None:
     for key in arrays:
         parts = key.split("/")
-        bad = [p for p in parts if p in ("", ".", "..") or not _NAME_PART.match(p)]
+        bad = [p for p in parts if p in ("", ".", "..") or not NAME_PART.match(p)]
         if bad:
             raise ValueError(f"tensor key {key!r} has an invalid part {bad[0]!r}")
         for depth in range(1, len(parts)):
@@ -268,30 +265,30 @@ def load_checkpoint(path: Path, *, device: str | torch.device = "cpu") -> Checkp
         f = _open_h5(path, "r")
     except OSError as exc:
         kind = "is not an HDF5 file" if not _looks_like_hdf5(path) else "cannot be read (truncated?)"
-        raise CheckpointError(f"checkpoint {kind}: {_short(exc)}", where, _FIX_DAMAGED) from exc
+        raise CheckpointError(f"checkpoint {kind}: {_short(exc)}", where, FIX_DAMAGED) from exc
     try:
         with f:
             raw_attrs = dict(f.attrs.items())
             _check_format({k: raw_attrs[k] for k in ("format", "format_version") if k in raw_attrs}, where)
             attrs = {name: _attr_value(value) for name, value in raw_attrs.items()}
             _refuse_foreign_storage(f, where)
-            check_declared_size(f, path.stat().st_size, where, _FIX_DAMAGED)
+            check_declared_size(f, path.stat().st_size, where, FIX_DAMAGED)
             arrays = {key: _read_array(ds) for key, ds in _datasets(f, "tensors")}
             spec_text = _read_text(f, "spec")
             blob_texts = {name: _read_text(f["json"], name) for name in _member_names(f, "json")}
     except CheckpointError:
         raise
     except Exception as exc:  # h5py raises many types for damaged files; none may escape raw
-        raise CheckpointError(f"checkpoint is damaged: {_short(exc)}", where, _FIX_DAMAGED) from exc
+        raise CheckpointError(f"checkpoint is damaged: {_short(exc)}", where, FIX_DAMAGED) from exc
 
     expected = attrs.get("content_sha256")
     actual = _content_digest(attrs, arrays, spec_text, blob_texts)
     if expected != actual:
-        raise CheckpointError("checkpoint is damaged: content hash mismatch", where, _FIX_DAMAGED)
+        raise CheckpointError("checkpoint is damaged: content hash mismatch", where, FIX_DAMAGED)
     try:
         json_blobs = {name: json.loads(text) for name, text in blob_texts.items()}
     except ValueError as exc:
-        raise CheckpointError(f"checkpoint is damaged: {exc}", where, _FIX_DAMAGED) from exc
+        raise CheckpointError(f"checkpoint is damaged: {exc}", where, FIX_DAMAGED) from exc
     tensors = {
         key: torch.from_numpy(array.astype(array.dtype.newbyteorder("="), copy=False)).to(device) for key, array in arrays.items()
     }
@@ -309,7 +306,7 @@ def _check_format(raw_attrs: Mapping[str, object], where: str) -> None:
     version = str(attrs.get("format_version", ""))
     match = _VERSION.match(version)
     if match is None:
-        raise CheckpointError(f"checkpoint format_version {version!r} is not major.minor", where, _FIX_DAMAGED)
+        raise CheckpointError(f"checkpoint format_version {version!r} is not major.minor", where, FIX_DAMAGED)
     major, ours = int(match.group(1)), int(FORMAT_VERSION.split(".")[0])
     if major > ours:
         raise CheckpointError(
@@ -429,106 +426,3 @@ def _open_h5(path: Path, mode: str) -> h5py.File:
         return h5py.File(path, mode, locking=False)
     except (TypeError, ValueError):  # h5py or HDF5 without the locking option
         return h5py.File(path, mode)
-
-
-# ---------------------------------------------------------------------------
-# torch state as named tensors
-
-
-def split_state(state: Mapping[str, Any], prefix: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """Split a nested state (a learner's or an optimiser's ``state_dict``) into named tensors and a JSON skeleton.
-
-    Tensors are named ``<prefix>/<path>`` by their keys in the nesting
-    (``policy/encoder.layers.0.weight``, ``algo/optimizers/actor/state/0/exp_avg``)
-    and copied to the CPU. The skeleton keeps every plain value (learning
-    rates, betas, counters) and marks each tensor's place with
-    ``{"$tensor": name}``; int-keyed dicts become ``{"$items": [[k, v], ...]}``
-    and tuples ``{"$tuple": [...]}``, so :func:`join_state` restores the exact
-    structure. This is the one way a checkpoint stores structured state.
-    """
-    tensors: dict[str, torch.Tensor] = {}
-
-    def encode(value: Any, path: list[str]) -> Any:
-        if isinstance(value, torch.Tensor):
-            parts = path if all(_NAME_PART.match(p) and p not in (".", "..") for p in path) else []
-            key = "/".join([prefix, *parts]) if parts else ""
-            if not key or key in tensors:
-                key = f"{prefix}/_t{len(tensors)}"
-            tensors[key] = value.detach().cpu().clone()
-            return {"$tensor": key}
-        if isinstance(value, Mapping):
-            if all(isinstance(k, str) and not k.startswith("$") for k in value):
-                return {k: encode(v, [*path, k]) for k, v in value.items()}
-            return {"$items": [[encode(k, path), encode(v, [*path, str(k)])] for k, v in value.items()]}
-        if isinstance(value, tuple):
-            return {"$tuple": [encode(v, [*path, str(i)]) for i, v in enumerate(value)]}
-        if isinstance(value, list):
-            return [encode(v, [*path, str(i)]) for i, v in enumerate(value)]
-        if value is None or isinstance(value, str | int | float | bool):
-            return value
-        raise TypeError(f"state at {'/'.join(path)!r} holds a {type(value).__name__}")
-
-    skeleton = encode(dict(state), [])
-    return tensors, skeleton
-
-
-def join_state(tensors: Mapping[str, torch.Tensor], skeleton: Mapping[str, Any]) -> dict[str, Any]:
-    """Rebuild the nested state :func:`split_state` split (tensors are cloned)."""
-
-    def decode(value: Any) -> Any:
-        if isinstance(value, dict):
-            if set(value) == {"$tensor"}:
-                key = value["$tensor"]
-                if not isinstance(key, str) or key not in tensors:
-                    raise CheckpointError(f"stored state refers to missing tensor {key!r}", "", _FIX_DAMAGED)
-                return tensors[key].clone()
-            if set(value) == {"$items"}:
-                return {decode(k): decode(v) for k, v in value["$items"]}
-            if set(value) == {"$tuple"}:
-                return tuple(decode(v) for v in value["$tuple"])
-            return {k: decode(v) for k, v in value.items()}
-        if isinstance(value, list):
-            return [decode(v) for v in value]
-        return value
-
-    if not isinstance(skeleton, Mapping):
-        raise CheckpointError("stored state skeleton is not a mapping", "", _FIX_DAMAGED)
-    return decode(dict(skeleton))
-
-
-def rng_state_tensors(
-    generators: Mapping[str, torch.Generator] | None = None,
-    *,
-    prefix: str = "rng",
-    include_cuda: bool = False,
-) -> dict[str, torch.Tensor]:
-    """The torch RNG states as uint8 tensors: the global CPU generator, each named
-    generator, and (with ``include_cuda``) every CUDA device's default generator."""
-    states = {f"{prefix}/torch_cpu": torch.get_rng_state()}
-    for name, generator in (generators or {}).items():
-        states[f"{prefix}/generators/{name}"] = generator.get_state()
-    if include_cuda and torch.cuda.is_available():
-        for index, state in enumerate(torch.cuda.get_rng_state_all()):
-            states[f"{prefix}/cuda/{index}"] = state
-    return states
-
-
-def restore_rng_state(
-    tensors: Mapping[str, torch.Tensor],
-    generators: Mapping[str, torch.Generator] | None = None,
-    *,
-    prefix: str = "rng",
-) -> None:
-    """Put back what :func:`rng_state_tensors` captured (CUDA states only if present)."""
-
-    def state(key: str) -> torch.Tensor:
-        if key not in tensors:
-            raise CheckpointError(f"checkpoint has no RNG state {key!r}", "", _FIX_DAMAGED)
-        return tensors[key].detach().to("cpu", torch.uint8)
-
-    torch.set_rng_state(state(f"{prefix}/torch_cpu"))
-    for name, generator in (generators or {}).items():
-        generator.set_state(state(f"{prefix}/generators/{name}"))
-    cuda_keys = sorted((k for k in tensors if k.startswith(f"{prefix}/cuda/")), key=lambda k: int(k.rsplit("/", 1)[1]))
-    if cuda_keys and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all([state(k) for k in cuda_keys])

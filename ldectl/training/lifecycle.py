@@ -37,17 +37,10 @@ from ldectl.sim.types import Observation
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import to_yaml
 from ldectl.specs.resolve import inline_specs
-from ldectl.store.checkpoint import (
-    TRAINING_CHECKPOINT,
-    Checkpoint,
-    join_state,
-    restore_rng_state,
-    rng_state_tensors,
-    save_checkpoint,
-    split_state,
-)
+from ldectl.store.checkpoint import TRAINING_CHECKPOINT, Checkpoint, save_checkpoint
 from ldectl.store.metrics_h5 import rebuild_metrics_h5
 from ldectl.store.registry import Run
+from ldectl.store.state_tensors import join_state, restore_rng_state, rng_state_tensors, split_state
 from ldectl.training.seeds import SEEDS_PER_EXPERIMENT, STREAM_INIT, derive_seed
 from ldectl.training.world_tape import WorldTape
 

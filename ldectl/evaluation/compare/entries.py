@@ -25,7 +25,7 @@ class Entry:
     policy: str
     """The controller name, or the run's algorithm."""
     run: Run | None = None
-    """The :class:`ldectl.store.registry.Run`, for a trained run."""
+    """The :class:`ldectl.store.run.Run`, for a trained run."""
     shield: str | None = None
     """The safety shield the policy flies under (``cbf``), if any."""
 
