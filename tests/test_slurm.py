@@ -109,3 +109,46 @@ def test_slurm_array_requeues_a_terminated_job_and_finishes_every_cell(cluster, 
     assert all(c["state"] == "finished" and c["evals_done"] == c["evals_planned"] > 0 for c in cells), cells
     again = json.loads(runner.invoke(app, ["sweep", "run", str(SMOKE), "--executor", "slurm", *common]).stdout)
     assert again["slurm_jobs"] == {}  # nothing left to submit
+
+
+TUNE_SPACE = {
+    "spec_version": 1,
+    "name": "slurm-tiny",
+    "base": {
+        "scenario": {"name": "tiny", "goal": [8.0, 8.0, 3.0], "airspace": {"low": [-20.0, -20.0, 0.0], "high": [30.0, 30.0, 20.0]},
+                     "episode": {"t_max": 2.0}},
+        "formation": "diamond-9",
+        "algorithm": {"kind": "lde-maddpg", "batch_size": 32, "buffer_size": 2000, "actor_hidden": [32], "critic_hidden": [32],
+                      "embed_dim": 16, "gat_layers": 1, "gat_heads": 1},
+        "training": {"num_envs": 8, "warmup_steps": 48, "updates_per_step": 0.5, "eval_every": 80, "eval_episodes": 4,
+                     "checkpoint_every": 80, "log_every": 80},
+        "device": "cpu",
+    },
+    "space": {"algorithm.lr_actor": {"kind": "log_uniform", "low": 1e-4, "high": 1e-2}},
+    "objective": {"episodes": 4, "seed": 3_000_000},
+    "budget": {"trials": 3, "frames_per_trial": 160},
+    "pruning": {"pruner": "none"},
+    "resources": {"cpus": 1, "mem_gb": 2.0, "time_min": 10},
+}
+
+
+def test_tune_workers_run_as_a_slurm_array_and_share_one_study(cluster, tmp_path):
+    import yaml
+
+    space = tmp_path / "space.yaml"
+    space.write_text(yaml.safe_dump(TUNE_SPACE))
+    registry, logs = tmp_path / "registry", tmp_path / "logs"
+    common = ["--registry", str(registry), "--logs", str(logs), "--json"]
+    result = runner.invoke(app, ["tune", str(space), "--executor", "slurm", "--jobs", "2", "--wait", *common],
+                           catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    assert payload["study"] == "slurm-tiny-lde-maddpg" and len(payload["slurm_jobs"]) == 2
+    trials = payload["status"]["trials"]
+    assert [t["state"] for t in trials] == ["complete"] * 3  # the budget, shared by both workers, nothing run twice
+    run_ids = {t["run_id"] for t in trials}
+    assert len(run_ids) == 3
+    listed = {m["run_id"]: m for m in _manifests(registry)}
+    assert run_ids <= set(listed) and all(listed[r]["status"] == "finished" for r in run_ids)
+    jobs = {t["worker"].get("slurm_job") for t in trials}
+    assert jobs <= set(payload["slurm_jobs"]) and None not in jobs  # every trial ran in one of the array's jobs

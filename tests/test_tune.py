@@ -174,3 +174,15 @@ def test_a_killed_tune_resumes_and_loses_no_finished_trial(tmp_path):
     assert len({r["name"] for r in runs}) == len(runs) == 3  # the killed trial's run was resumed, not duplicated
     kind, _ = load_file(space)
     assert kind == "tune"
+
+
+@pytest.mark.parametrize("algo", ["mappo", "qmix"])
+def test_on_policy_and_value_based_learners_tune_by_the_same_protocol(tmp_path, algo):
+    space = write_space(tmp_path, space={"algorithm.gamma": {"kind": "categorical", "choices": [0.95, 0.99]},
+                                         "algorithm.shaping.far_gain": {"kind": "uniform", "low": 0.0, "high": 0.2}},
+                        budget={"trials": 1, "frames_per_trial": 320})
+    status = run_local(TuneRequest(str(space), algo, None, str(tmp_path / "reg"), "cpu"), jobs=1, should_stop=lambda: False)
+    assert status["study"] == f"tiny-{algo}" and [t["state"] for t in status["trials"]] == ["complete"]
+    run = Registry(tmp_path / "reg").get(status["trials"][0]["run_id"])
+    assert run.manifest["algo"] == algo and run.manifest["status"] == "finished"
+    assert isinstance(status["trials"][0]["value"], float)

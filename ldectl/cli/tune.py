@@ -38,8 +38,17 @@ def run_command(
     ctx: typer.Context,
     space: Annotated[Path, typer.Argument(metavar="SPACE.yaml", help="Search-space file (see `ldectl spec schema tune`).")],
     trials: Annotated[int | None, typer.Option("--trials", min=1, help="Trials in the study (default: the space's budget).")] = None,
-    jobs: Annotated[int, typer.Option("--jobs", min=1, help="Workers tuning the study at once.")] = 1,
-    executor: Annotated[str, typer.Option("--executor", help="local (processes of this machine).")] = "local",
+    jobs: Annotated[int, typer.Option("--jobs", min=1, help="Workers tuning the study at once (local processes or SLURM jobs).")] = 1,
+    executor: Annotated[
+        str, typer.Option("--executor", help="local (processes of this machine) or slurm (a job array, the space's resources).")
+    ] = "local",
+    wait: Annotated[bool, typer.Option("--wait", help="With slurm: block until the workers have left the queue.")] = False,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="With slurm: print the job script, submit nothing.")] = False,
+    logs: Annotated[
+        Path | None,
+        typer.Option("--logs", help="With slurm: submitit's job folder (default: slurm-logs/tune-STUDY beside the registry).",
+                     show_default=False),
+    ] = None,
     algo: AlgoOption = None,
     registry: RegistryOption = None,
     device: DeviceOption = DEFAULT_DEVICE,
@@ -50,17 +59,60 @@ def run_command(
     from ldectl.tune.workers import TuneRequest, run_local
 
     with errors_to_exit(ctx):
-        if executor != "local":
-            raise UsageError(f"executor '{executor}'", "--executor", "use local")
+        if executor not in ("local", "slurm"):
+            raise UsageError(f"executor '{executor}'", "--executor", "use local or slurm")
+        if executor == "local" and (wait or dry_run or logs is not None):
+            raise UsageError("--wait, --dry-run and --logs are for --executor slurm", "tune run", "drop them, or add --executor slurm")
         request = TuneRequest(str(space), algo, trials, str(registry) if registry else None, device)
         received: list[int] = []
         previous = {sig: signal.signal(sig, lambda signum, frame: received.append(signum)) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
-            status = run_local(request, jobs, lambda: bool(received))
+            if executor == "slurm":
+                payload = _run_slurm(ctx, request, jobs, wait=wait, dry_run=dry_run, logs=logs, json_output=json_output,
+                                     should_stop=lambda: bool(received))
+            else:
+                status = run_local(request, jobs, lambda: bool(received))
         finally:
             for sig, old in previous.items():
                 signal.signal(sig, old)
+    if executor == "slurm":
+        if json_output:
+            emit_json(payload)
+        elif "script" in payload:
+            state(ctx).out.print(payload["script"], markup=False, highlight=False, soft_wrap=True)
+        elif payload.get("status") is not None:
+            _show(ctx, payload["status"], False)
+        else:
+            state(ctx).out.print(f"submitted {len(payload['slurm_jobs'])} workers of study {payload['study']}: "
+                                 f"{', '.join(payload['slurm_jobs'])}; follow with `ldectl tune status {payload['study']}`")
+        return
     _show(ctx, status, json_output)
+
+
+def _run_slurm(
+    ctx: typer.Context, request: Any, jobs: int, *, wait: bool, dry_run: bool, logs: Path | None, json_output: bool,
+    should_stop: Any,
+) -> dict[str, Any]:
+    """Submit ``jobs`` workers of the request's study as a SLURM array (or print its script); with ``wait``, the
+    study's status once they have left the queue."""
+    from ldectl.sweep.runner import wait_for_queue
+    from ldectl.tune.slurm import array_name, job_script, logs_folder, submit_workers
+    from ldectl.tune.study import open_study, study_name, study_status
+    from ldectl.tune.workers import resolve_request
+
+    spec, algo, _, reg = resolve_request(request)
+    study = study_name(spec, algo)
+    folder = logs_folder(reg, study, logs)
+    payload: dict[str, Any] = {"study": study, "executor": "slurm", "registry": str(reg.root.resolve()), "logs": str(folder)}
+    if dry_run:
+        return {**payload, "script": job_script(folder, spec.resources, study, jobs)}
+    ids = submit_workers(request, jobs, spec.resources, folder, study)
+    payload["slurm_jobs"] = ids
+    if wait:
+        show = None if json_output else (lambda line: state(ctx).err.print(line))
+        wait_for_queue(array_name(study), set(ids), stop_requested=should_stop, on_event=show)
+        payload["status"] = study_status(open_study(reg, study)).to_json()
+    return payload
 
 
 @tune_app.command("status")

@@ -18,6 +18,7 @@ from pydantic import BaseModel, Field, model_validator
 from ldectl.errors import SpecError
 from ldectl.specs.base import SpecModel, VersionedSpec
 from ldectl.specs.experiment import ALGORITHM_SPECS, ExperimentSpec
+from ldectl.specs.sweep import ResourcesSpec
 
 
 class LogUniform(SpecModel):
@@ -135,6 +136,9 @@ class TuneSpec(VersionedSpec):
     budget: BudgetSpec = Field(default_factory=BudgetSpec, description="Trials and frames per trial.")
     pruning: PruningSpec = Field(default_factory=PruningSpec, description="Pruning at held-out evaluations.")
     sampler: SamplerSpec = Field(default_factory=SamplerSpec, description="The sampler.")
+    resources: ResourcesSpec = Field(
+        default_factory=ResourcesSpec, description="What one worker job asks a cluster for (`--executor slurm`), as a sweep's job."
+    )
 
     @model_validator(mode="after")
     def _objective_seeds_apart(self) -> TuneSpec:

@@ -27,6 +27,7 @@ from optuna.trial import FrozenTrial, TrialState
 from ldectl.errors import RunNotFoundError, UsageError
 from ldectl.specs.tune import Categorical, Distribution, IntRange, LogUniform, TuneSpec, Uniform
 from ldectl.store.registry import Registry
+from ldectl.sweep.jobs import worker_info
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -111,7 +112,8 @@ def decode_params(params: dict[str, Any]) -> dict[str, Any]:
 
 
 def worker_identity() -> dict[str, Any]:
-    return {"host": socket.gethostname(), "pid": os.getpid()}
+    """Host, pid and, under SLURM, the job of this worker (:func:`ldectl.sweep.jobs.worker_info`)."""
+    return worker_info()
 
 
 def _alive(identity: dict[str, Any]) -> bool | None:
@@ -184,7 +186,7 @@ def study_status(study: optuna.Study) -> StudyStatus:
         states[t.state.name.lower()] = states.get(t.state.name.lower(), 0) + 1
         rows.append({"number": t.number, "state": t.state.name.lower(), "value": t.value,
                      "params": decode_params(t.params), "run_id": t.user_attrs.get("run_id"),
-                     "label": trial_label(study.study_name, t.number)})
+                     "label": trial_label(study.study_name, t.number), "worker": t.user_attrs.get("worker")})
     best = None
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     if complete:
