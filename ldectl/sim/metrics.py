@@ -146,18 +146,21 @@ class EpisodeRecorder:
         at_slot: torch.Tensor,
         outside: torch.Tensor,
         team_reward: torch.Tensor,
+        active: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> None:
         """Fold one step into the accumulators of the environments still running.
 
         ``live`` (B,) bool and ``live_f`` the same as 0/1 floats; ``step_f`` (B,) steps and ``time`` (B,)
         seconds after the step; ``velocity`` (3, N, B) planes; ``geo`` the step's geometry;
-        ``at_slot``, ``outside`` (N, B) float 0/1; ``team_reward`` (B,).
+        ``at_slot``, ``outside`` (N, B) float 0/1; ``team_reward`` (B,); ``active``: in a padded world the real
+        drones (N, B) float 0/1 and 1 / their count (B,) (padded drones then never fly, arrive or separate).
         """
         flag = self._flag
         if geo.nearest is not None:
             torch.lt(geo.nearest, self.collision_distance, out=flag)
             torch.maximum(self.hit_drone_f, flag.mul_(live_f), out=self.hit_drone_f)
-            sep = torch.where(live, geo.nearest.amin(0), math.inf)
+            nearest = geo.nearest if active is None else torch.where(active[0] > 0.5, geo.nearest, math.inf)
+            sep = torch.where(live, nearest.amin(0), math.inf)
             torch.minimum(self.min_separation, sep, out=self.min_separation)
         if geo.obstacle_dist is not None:
             touching = torch.lt(geo.obstacle_dist, self.touch_radius, out=self._pair_flag).amax(0)
@@ -168,6 +171,8 @@ class EpisodeRecorder:
         horizontal_sq = (vx * vx).addcmul_(vy, vy)
         speed = horizontal_sq.addcmul(vz, vz).sqrt_()
         flying = torch.rsub(self.arrived_f, 1.0).mul_(live_f)  # still on its way before this step
+        if active is not None:
+            flying.mul_(active[0])
         en_route = flying.clone() if geo.obstacle_sensed is not None else None
         self.energy_j.addcmul_(self.power.power_from(horizontal_sq, vz), flying, value=self.dt)
         newly = flying.mul_(at_slot)
@@ -175,7 +180,8 @@ class EpisodeRecorder:
         self.arrived_f.add_(newly)
         self.path_m.addcmul_(speed, live_f, value=self.dt)
         torch.maximum(self.left_airspace_f, outside * live_f, out=self.left_airspace_f)
-        torch.where(live, geo.slot_dist.mean(0), self.formation_error, out=self.formation_error)
+        error = geo.slot_dist.mean(0) if active is None else geo.slot_dist.sum(0) * active[1]
+        torch.where(live, error, self.formation_error, out=self.formation_error)
         self.episode_reward.addcmul_(team_reward, live_f)
         self.steps += live
         if geo.obstacle_sensed is not None:
@@ -214,16 +220,32 @@ class EpisodeRecorder:
         """(N, B) bool: drones with at least one collision this episode."""
         return torch.maximum(self.hit_drone_f, self.hit_obstacle_f) > 0.5
 
-    def finished(self, ids: torch.Tensor, seeds: torch.Tensor, has_obstacles: bool) -> dict[str, torch.Tensor]:
+    def finished(
+        self, ids: torch.Tensor, seeds: torch.Tensor, has_obstacles: bool, active: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
         """Per-episode values of environments ``ids`` (k,): each key of :data:`RECORD_KEYS` → (k,) tensor
-        (float64; ``steps`` and ``seed`` int64)."""
+        (float64; ``steps`` and ``seed`` int64). ``active`` (N, k) bool: the real drones of a padded world;
+        every mean over drones is then over them alone."""
         f64 = torch.float64
         hit_d, hit_o = self.hit_drone_f[:, ids] > 0.5, self.hit_obstacle_f[:, ids] > 0.5
         hit = hit_d | hit_o
         arrived = self.arrived_f[:, ids] > 0.5
         completed = arrived & ~hit
-        success = completed.all(0)
-        first = torch.where(arrived, self.first_arrival_sum[:, ids], math.nan).to(f64)
+        if active is None:
+            success = completed.all(0)
+            first = torch.where(arrived, self.first_arrival_sum[:, ids], math.nan).to(f64)
+            last = first.amax(0)
+
+            def mean(x: torch.Tensor) -> torch.Tensor:
+                return x.to(f64).mean(0)
+        else:
+            count = active.sum(0).to(f64)
+            success = (completed | ~active).all(0)
+            first = torch.where(arrived, self.first_arrival_sum[:, ids], math.nan).to(f64)
+            last = torch.where(active, first, -math.inf).amax(0)
+
+            def mean(x: torch.Tensor) -> torch.Tensor:
+                return (x.to(f64) * active).sum(0) / count
         n_arrived = arrived.sum(0)
         arrival_mean = torch.where(arrived, first, 0.0).sum(0) / n_arrived
         energy_kj = self.energy_j[:, ids].to(f64) / 1000.0
@@ -232,24 +254,24 @@ class EpisodeRecorder:
         min_sep = self.min_separation[ids].to(f64)
         min_clear = self.min_clearance[ids].to(f64)
         return {
-            "collision_rate": hit.to(f64).mean(0),
-            "drone_collision_rate": hit_d.to(f64).mean(0),
-            "obstacle_collision_rate": hit_o.to(f64).mean(0),
+            "collision_rate": mean(hit),
+            "drone_collision_rate": mean(hit_d),
+            "obstacle_collision_rate": mean(hit_o),
             "episode_collision": hit.any(0).to(f64),
-            "completion_rate": completed.to(f64).mean(0),
+            "completion_rate": mean(completed),
             "mission_success": success.to(f64),
-            "timeout_rate": (~hit & ~arrived).to(f64).mean(0),
-            "flight_time_s": torch.where(success, first.amax(0), nan),
+            "timeout_rate": mean(~hit & ~arrived),
+            "flight_time_s": torch.where(success, last, nan),
             "arrival_time_s": torch.where(n_arrived > 0, arrival_mean, nan),
-            "energy_kj": energy_kj.mean(0),
+            "energy_kj": mean(energy_kj),
             "swarm_energy_kj": energy_kj.sum(0),
             "response_time_s": torch.where(answered > 0, self.response_sum_s[:, ids].to(f64).sum(0) / answered, nan),
             "unanswered_encounters": self.pending_f[..., ids].to(f64).sum((0, 1)),
             "formation_error_m": self.formation_error[ids].to(f64),
             "min_separation_m": torch.where(torch.isinf(min_sep), nan, min_sep),
             "min_clearance_m": torch.where(torch.isinf(min_clear), nan, min_clear) if has_obstacles else nan,
-            "path_length_m": self.path_m[:, ids].to(f64).mean(0),
-            "boundary_violation_rate": self.left_airspace_f[:, ids].to(f64).mean(0),
+            "path_length_m": mean(self.path_m[:, ids]),
+            "boundary_violation_rate": mean(self.left_airspace_f[:, ids]),
             "episode_reward": self.episode_reward[ids].to(f64),
             "steps": self.steps[ids].clone(),
             "seed": seeds[ids].clone(),

@@ -65,12 +65,15 @@ def reward_terms(
     outside: torch.Tensor,
     at_slot: torch.Tensor,
     shares: torch.Tensor | None = None,
+    inv_count: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Weighted terms keyed by the names of ``REWARD_TERMS``, each (N, B) (environment last, like ``geo``;
     ``global`` may be a (B,) row broadcast over drones).
 
     ``inv_length`` (B,): 1/L; ``outside`` (N, B) float 0/1: p_i ∉ Ω; ``at_slot`` (N, B) float 0/1: within ε
-    of the slot; ``shares`` (N, B): :func:`global_shares`, when the caller has computed them already.
+    of the slot; ``shares`` (N, B): :func:`global_shares`, when the caller has computed them already;
+    ``inv_count`` (B,): 1 / the real drones of each env in a padded world, whose padded drones have a zero share
+    (the global term is then their sum over the real drones' count, not a mean over N).
     """
     n, b = geo.slot_dist.shape
     dtype, dev = geo.slot_dist.dtype, geo.slot_dist.device
@@ -79,7 +82,8 @@ def reward_terms(
     terms: dict[str, torch.Tensor] = {}
     if "global" in on:
         own = shares if shares is not None else global_shares(cfg, geo, inv_length)
-        terms["global"] = own.mean(0).expand(n, b)
+        swarm = own.mean(0) if inv_count is None else own.sum(0) * inv_count
+        terms["global"] = swarm.expand(n, b)
     if "collision" in on:
         near = geo.nearest
         if near is None:

@@ -17,6 +17,18 @@ at least one). The world never resets itself: after a step, read
 :meth:`World.finished_metrics` for the ``done`` envs and call
 :meth:`World.reset_at`. A finished environment can still be stepped (it keeps
 integrating; its metrics are frozen and it reports no second ``done``).
+
+Mixed worlds (docs/swarm-sizes.md). Given several ``formations`` or
+``scenarios``, each environment flies the member its reset names
+(``choices``). The drone dimension is the largest formation's N; an
+environment of a smaller formation has padded drones, parked far outside the
+airspace and far apart (never anyone's neighbour, never in collision, never
+sensing an obstacle), on their own "slot" so the hold rule ignores them. Their
+commands are ignored, and every reduction over drones (the global term, the
+team reward, the metrics) counts the real drones only (:attr:`World.active`).
+Scenarios of a mix share everything but their obstacles; obstacles are padded
+to the largest count with the obstacle mask. A world of one formation and one
+scenario never takes these paths: its numbers are those of a plain world.
 """
 
 from __future__ import annotations
@@ -39,11 +51,13 @@ from ldectl.sim.sensing import ObservationDelay, SensingNoise
 from ldectl.sim.spawn import assign_slots, spawn_positions
 from ldectl.sim.speed_limit import limit_command
 from ldectl.sim.types import Observation
-from ldectl.specs.checks import check_pair
+from ldectl.specs.checks import check_mixable, check_pair
 from ldectl.specs.formation import FormationSpec
 from ldectl.specs.scenario import REWARD_TERMS, FixedScenarioSpec, RandomScenarioSpec, ScenarioSpec
 
 _MIN_LENGTH_SCALE = 1e-6  # m: below this the default L falls back to 1 m (a swarm spawned on its slots)
+PARKING_CORNER = (-1000.0, -1000.0, -1000.0)  # m: padded drone j waits at this corner + j·PARKING_GAP along x
+PARKING_GAP = 25.0  # m: above r_sense and d_safe, so parked drones never sense or touch one another (ours)
 
 
 @dataclass
@@ -74,6 +88,9 @@ class World:
     ``scenario``: a fixed or random scenario spec (its ``metrics`` section says
     how the episode metrics are measured, a random one's ``generator`` how
     layouts are drawn); ``formation``: a formation spec (N = its slot count).
+    ``formations`` / ``scenarios``: the members of a mixed world (see the module
+    docstring); each reset then names every environment's (formation, scenario)
+    member pair, and N is the largest member's slot count.
     """
 
     def __init__(
@@ -84,17 +101,28 @@ class World:
         *,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        formations: Sequence[FormationSpec] | None = None,
+        scenarios: Sequence[ScenarioSpec] | None = None,
     ) -> None:
         if num_envs < 1:
             raise ValueError(f"num_envs {num_envs} must be at least 1")
         if not dtype.is_floating_point:
             raise ValueError(f"dtype {dtype} is not a floating-point type")
-        check_pair(scenario, formation)
+        self.formations = list(formations) if formations else [formation]
+        self.scenarios = list(scenarios) if scenarios else [scenario]
+        self._mixed = len(self.formations) > 1 or len(self.scenarios) > 1
+        for k, member in enumerate(self.scenarios):
+            check_mixable(scenario, member, f"scenarios.members.{k}")
+        for sc_member in self.scenarios:
+            for f_member in self.formations:
+                check_pair(sc_member, f_member)
         self.scenario, self.formation = scenario, formation
         self._device = torch.device(device)
         self._dtype = dtype
         f = dict(device=self._device, dtype=dtype)
-        b, n = num_envs, formation.n_slots
+        b = num_envs
+        n = max(member.n_slots for member in self.formations) if self._mixed else formation.n_slots
+        self._padded = self._mixed and any(member.n_slots < n for member in self.formations)
         self._b, self._n = b, n
         drone, obs_spec, episode = scenario.drone, scenario.observation, scenario.episode
         self._planar = drone.action_dims == 2
@@ -106,6 +134,11 @@ class World:
         self._v_max, self._v_min, self._action_space = drone.v_max, drone.v_min, drone.action_space
         self._nominal_slots = np.asarray(scenario.goal, dtype=np.float64) + formation.slot_offsets()
         self._spawn_points = scenario.spawn_points(formation.slot_offsets())
+        if self._mixed:
+            goal = np.asarray(scenario.goal, dtype=np.float64)
+            self._member_slots = [goal + member.slot_offsets() for member in self.formations]
+            self._member_spawn = [scenario.spawn_points(member.slot_offsets()) for member in self.formations]
+            self._parking = np.asarray(PARKING_CORNER) + np.outer(np.arange(n), [PARKING_GAP, 0.0, 0.0])
         # beyond the paper's first-order model (each None when the scenario does not ask for it)
         self._integrator = DoubleIntegrator(drone, self._dt) if drone.dynamics == "double_integrator" else None
         self._command_delay = None
@@ -113,10 +146,16 @@ class World:
             self._command_delay = CommandDelay(drone.command_latency_steps, b, n, drone.action_dims, **f)
 
         # obstacles
-        if isinstance(scenario, RandomScenarioSpec):
+        if self._mixed:
+            m, kinds = 0, set()
+            for member in self.scenarios:
+                member_m, member_kinds = _obstacle_kinds(member)
+                m, kinds = max(m, member_m), kinds | member_kinds
+            self._fixed_layout: ObstacleLayout | None = None
+        elif isinstance(scenario, RandomScenarioSpec):
             m = scenario.generator.count_max
             kinds = set(scenario.generator.motion_kinds) if m > 0 else set()
-            self._fixed_layout: ObstacleLayout | None = None
+            self._fixed_layout = None
         else:
             m = len(scenario.obstacles)
             kinds = {ob.motion.kind for ob in scenario.obstacles}
@@ -143,10 +182,7 @@ class World:
             velocity_scale=obs_spec.velocity_scale,
         )
         self._low_planes, self._high_planes = low.reshape(3, 1, 1), high.reshape(3, 1, 1)
-        if isinstance(scenario, RandomScenarioSpec):
-            self._radius_offset = scenario.generator.largest_radius
-        else:
-            self._radius_offset = max((ob.radius for ob in scenario.obstacles), default=0.0)
+        self._radius_offset = max(_largest_radius(member) for member in self.scenarios)
         self._measurer = Measurer(b, n, m, self._sensing, self._radius_offset, device=self._device, dtype=dtype)
         self._builder = ObservationBuilder(self._measurer, device=self._device, dtype=dtype)
         noise = SensingNoise(obs_spec, self._inv_extent)
@@ -175,6 +211,11 @@ class World:
         self._inv_length = torch.ones(b, **f)
         self._seeds = torch.zeros(b, dtype=torch.int64, device=self._device)
         self._ready = torch.zeros(b, dtype=torch.bool)  # CPU: envs reset at least once
+        # mixed worlds: each env's member pair (CPU), its real drones and 1 / their count
+        self._choices = torch.zeros(b, 2, dtype=torch.int64)
+        self._active = torch.ones(b, n, dtype=torch.bool, device=self._device)
+        self._active_f = torch.ones(n, b, **f)  # (N, B) like the geometry
+        self._inv_count = torch.full((b,), 1.0 / n, **f)
         self._all_ready = False
         self._metrics = EpisodeRecorder(
             b, n, m,
@@ -184,23 +225,73 @@ class World:
         )
 
     # ------------------------------------------------------------------ reset
-    def reset(self, seeds: Sequence[int] | torch.Tensor) -> Observation:
-        """Start a new episode in every environment; ``seeds`` (B,) episode seeds."""
+    def reset(self, seeds: Sequence[int] | torch.Tensor, choices: torch.Tensor | None = None) -> Observation:
+        """Start a new episode in every environment; ``seeds`` (B,) episode seeds; ``choices`` (B, 2) int64: each
+        env's (formation, scenario) member of a mixed world (default: the first of each)."""
         seeds_cpu = check_seeds(seeds, self._b)
-        self._reset_ids(torch.arange(self._b), seeds_cpu)
+        self._reset_ids(torch.arange(self._b), seeds_cpu, self._check_choices(choices, self._b))
         return self.observe()
 
-    def reset_at(self, mask: torch.Tensor, seeds: Sequence[int] | torch.Tensor) -> None:
-        """Start new episodes in the environments where ``mask`` (B,) is True; ``seeds`` (k,) in env order."""
+    def reset_at(
+        self, mask: torch.Tensor, seeds: Sequence[int] | torch.Tensor, choices: torch.Tensor | None = None
+    ) -> None:
+        """Start new episodes in the environments where ``mask`` (B,) is True; ``seeds`` (k,) in env order;
+        ``choices`` (k, 2) their members in a mixed world."""
         mask_cpu = torch.as_tensor(mask).to("cpu", torch.bool).reshape(-1)
         if mask_cpu.numel() != self._b:
             raise ValueError(f"mask has {mask_cpu.numel()} entries for {self._b} environments")
         ids = mask_cpu.nonzero().reshape(-1)
         seeds_cpu = check_seeds(seeds, ids.numel())
+        picked = self._check_choices(choices, ids.numel())
         if ids.numel():
-            self._reset_ids(ids, seeds_cpu)
+            self._reset_ids(ids, seeds_cpu, picked)
 
-    def _reset_ids(self, ids_cpu: torch.Tensor, seeds: torch.Tensor) -> None:
+    def _check_choices(self, choices: torch.Tensor | None, k: int) -> torch.Tensor:
+        if choices is None:
+            return torch.zeros(k, 2, dtype=torch.int64)
+        out = torch.as_tensor(choices).to("cpu", torch.int64).reshape(-1, 2)
+        if out.shape[0] != k:
+            raise ValueError(f"choices have {out.shape[0]} rows for {k} environments")
+        if k and (int(out[:, 0].min()) < 0 or int(out[:, 0].max()) >= len(self.formations)
+                  or int(out[:, 1].min()) < 0 or int(out[:, 1].max()) >= len(self.scenarios)):
+            raise ValueError(f"choices name members outside {len(self.formations)} formations and {len(self.scenarios)} scenarios")
+        return out
+
+    def _mixed_starts(self, seeds: torch.Tensor, choices: torch.Tensor) -> tuple[np.ndarray, ...]:
+        """Start points, slots (k, N, 3), length scales (k,), real-drone mask (k, N) and obstacle lists of the
+        member pairs ``choices`` (k, 2) of a mixed world; padded drones start parked, on their own slot."""
+        k, n, sc = seeds.numel(), self._n, self.scenario
+        start = np.broadcast_to(self._parking, (k, n, 3)).copy()
+        slots = start.copy()
+        length = np.empty(k)
+        active = np.zeros((k, n), dtype=bool)
+        form = choices[:, 0].numpy()
+        for f in np.unique(form):
+            rows = np.nonzero(form == f)[0]
+            nf = self.formations[f].n_slots
+            st = spawn_positions(self._member_spawn[f], sc.spawn.jitter, seeds[torch.as_tensor(rows)])
+            sl = assign_slots(st, self._member_slots[f], sc.slot_assignment, self._planar)
+            if self._planar:
+                st[..., 2] = sl[..., 2]
+            if self._length_scale is not None:
+                length[rows] = self._length_scale
+            else:
+                scale = np.linalg.norm(st - sl, axis=-1).mean(axis=1)
+                length[rows] = np.where(scale < _MIN_LENGTH_SCALE, 1.0, scale)
+            start[rows, :nf], slots[rows, :nf], active[rows, :nf] = st, sl, True
+        drawn = []
+        for seed, (f, s) in zip(seeds.tolist(), choices.tolist(), strict=True):
+            member = self.scenarios[s]
+            if isinstance(member, RandomScenarioSpec):
+                drawn.append(random_obstacles(member, int(seed), self.formations[f].n_slots))
+            else:
+                drawn.append(list(member.obstacles))
+        return start, slots, length, active, drawn
+
+    def _reset_ids(self, ids_cpu: torch.Tensor, seeds: torch.Tensor, choices: torch.Tensor) -> None:
+        if self._mixed:
+            self._reset_mixed(ids_cpu, seeds, choices)
+            return
         k, n, sc = ids_cpu.numel(), self._n, self.scenario
         start = spawn_positions(self._spawn_points, sc.spawn.jitter, seeds)
         slots = assign_slots(start, self._nominal_slots, sc.slot_assignment, self._planar)
@@ -217,6 +308,19 @@ class World:
         else:
             fixed = self._fixed_layout
             layout = ObstacleLayout(**{name: np.repeat(getattr(fixed, name), k, axis=0) for name in fixed.__dataclass_fields__})
+        self._load_episodes(ids_cpu, seeds, start, slots, length, layout)
+
+    def _reset_mixed(self, ids_cpu: torch.Tensor, seeds: torch.Tensor, choices: torch.Tensor) -> None:
+        start, slots, length, active, drawn = self._mixed_starts(seeds, choices)
+        ids = ids_cpu.to(self._device)
+        self._choices[ids_cpu] = choices
+        self._active.index_copy_(0, ids, torch.as_tensor(active).to(self._device))
+        self._active_f.copy_(self._active.T)
+        self._inv_count.copy_(1.0 / self._active.sum(1).to(self._dtype))
+        self._load_episodes(ids_cpu, seeds, start, slots, length, ObstacleLayout.from_specs(drawn, self._m))
+
+    def _load_episodes(self, ids_cpu: torch.Tensor, seeds: torch.Tensor, start: np.ndarray, slots: np.ndarray,
+                       length: np.ndarray, layout: ObstacleLayout) -> None:
         ids = ids_cpu.to(self._device)
         put = lambda dst, a: dst.index_copy_(0, ids, torch.as_tensor(a).to(device=self._device, dtype=dst.dtype))  # noqa: E731
         put(self._pos, start)
@@ -255,6 +359,8 @@ class World:
         if not self._all_ready:
             raise RuntimeError("step() before reset(): call reset(seeds) first")
         a = limit_command(actions.to(device=self._device, dtype=self._dtype), self._action_space, self._v_max, self._v_min)
+        if self._padded:  # padded drones ignore their commands and stay parked
+            a = a * self._active[..., None]
         if self._command_delay is not None:
             a = self._command_delay.push(a)
         step_velocity = self._vel  # the velocity the metrics see: displacement / dt
@@ -282,12 +388,24 @@ class World:
         below = torch.lt(q, self._low_planes, out=self._outside_low)
         above = torch.gt(q, self._high_planes, out=self._outside_high)
         outside = torch.maximum(below, above, out=below).amax(0)  # (N, B)
+        if self._padded:
+            outside = outside * self._active_f
         at_slot = torch.lt(geo.slot_dist, self._arrival_radius, out=self._at_slot)
         with_global = "global" in self._reward_cfg.enabled
         shares = global_shares(self._reward_cfg, geo, self._inv_length) if with_global else None
-        terms_t = torch.stack(list(reward_terms(self._reward_cfg, geo, self._inv_length, outside, at_slot, shares).values()))
-        reward_t = terms_t.sum(0)  # (N, B)
-        team = reward_t.mean(0)
+        inv_count = self._inv_count if self._padded else None
+        terms_t = torch.stack(list(
+            reward_terms(self._reward_cfg, geo, self._inv_length, outside, at_slot, shares, inv_count).values()
+        ))
+        if self._padded:  # padded drones earn nothing and count in no mean
+            terms_t = terms_t * self._active_f
+            if shares is not None:
+                shares = shares * self._active_f
+            reward_t = terms_t.sum(0)
+            team = reward_t.sum(0) * self._inv_count
+        else:
+            reward_t = terms_t.sum(0)  # (N, B)
+            team = reward_t.mean(0)
         # the credit reward: the shared global term swapped for the drone's own share of it
         credit_t = reward_t - terms_t[REWARD_TERMS.index("global")] + shares if shares is not None else reward_t
 
@@ -305,6 +423,7 @@ class World:
         self._metrics.update(
             live=live, live_f=live.to(dtype), step_f=self._step.to(dtype), time=self._time,
             velocity=planes(step_velocity), geo=geo, at_slot=at_slot, outside=outside, team_reward=team,
+            active=(self._active_f, self._inv_count) if self._padded else None,
         )
         self._finished |= ended
         terms = dict(zip(REWARD_TERMS, terms_t.permute(0, 2, 1).contiguous().unbind(0), strict=True))  # each (B, N)
@@ -346,7 +465,8 @@ class World:
         if mask.numel() != self._b:
             raise ValueError(f"mask has {mask.numel()} entries for {self._b} environments")
         ids = mask.nonzero().reshape(-1)
-        return self._metrics.finished(ids, self._seeds, self._m > 0)
+        active = self._active.T[:, ids] if self._padded else None
+        return self._metrics.finished(ids, self._seeds, self._m > 0, active)
 
     # ------------------------------------------------------------------ accessors (copies)
     @property
@@ -355,7 +475,32 @@ class World:
 
     @property
     def num_agents(self) -> int:
+        """N: drones per environment (in a mixed world the largest member's, padding included)."""
         return self._n
+
+    @property
+    def mixed(self) -> bool:
+        """Whether the world flies several formations or scenarios (see the module docstring)."""
+        return self._mixed
+
+    @property
+    def padded(self) -> bool:
+        """Whether some environments have padded drones (formations of different sizes)."""
+        return self._padded
+
+    @property
+    def active(self) -> torch.Tensor:
+        """(B, N) bool: real drones (all True outside a padded world)."""
+        return self._active.clone()
+
+    @property
+    def choices(self) -> torch.Tensor:
+        """(B, 2) int64 CPU: each environment's (formation, scenario) member (zeros outside a mixed world)."""
+        return self._choices.clone()
+
+    def formation_of(self, env: int) -> FormationSpec:
+        """The formation environment ``env`` is flying."""
+        return self.formations[int(self._choices[env, 0])]
 
     @property
     def num_obstacles(self) -> int:
@@ -445,7 +590,8 @@ class World:
     @property
     def at_slot(self) -> torch.Tensor:
         """(B, N) bool: drones within ε of their slot now."""
-        return torch.linalg.vector_norm(self._slots - self._pos, dim=-1) < self._arrival_radius
+        near = torch.linalg.vector_norm(self._slots - self._pos, dim=-1) < self._arrival_radius
+        return near & self._active if self._padded else near
 
     @property
     def seeds(self) -> torch.Tensor:
@@ -454,8 +600,24 @@ class World:
 
     def scenario_of(self, env: int) -> FixedScenarioSpec | ScenarioSpec:
         """The scenario environment ``env`` is flying (for a random scenario: its drawn layout)."""
-        if isinstance(self.scenario, RandomScenarioSpec):
+        scenario = self.scenarios[int(self._choices[env, 1])] if self._mixed else self.scenario
+        if isinstance(scenario, RandomScenarioSpec):
             from ldectl.sim.random_scenarios import random_scenario
 
-            return random_scenario(self.scenario, int(self._seeds[env]), self._n)
-        return self.scenario
+            n = self.formation_of(env).n_slots if self._mixed else self._n
+            return random_scenario(scenario, int(self._seeds[env]), n)
+        return scenario
+
+
+def _obstacle_kinds(scenario: ScenarioSpec) -> tuple[int, set[str]]:
+    """Most obstacles of ``scenario`` and the motion kinds they use."""
+    if isinstance(scenario, RandomScenarioSpec):
+        m = scenario.generator.count_max
+        return m, set(scenario.generator.motion_kinds) if m > 0 else set()
+    return len(scenario.obstacles), {ob.motion.kind for ob in scenario.obstacles}
+
+
+def _largest_radius(scenario: ScenarioSpec) -> float:
+    if isinstance(scenario, RandomScenarioSpec):
+        return scenario.generator.largest_radius
+    return max((ob.radius for ob in scenario.obstacles), default=0.0)

@@ -41,6 +41,32 @@ def check_pair(scenario: ScenarioSpec, formation: FormationSpec, where: str = "e
                 raise SpecError(where, f"obstacles.{k}", f"obstacle overlaps the spawn grid of {formation.n_slots} drones; move it")
 
 
+MIXABLE_EXCLUDED = frozenset({"name", "description", "kind", "obstacles", "generator", "controllers"})
+"""Scenario fields a mix's members may differ in; everything else (drone, sensing, episode, reward, goal, spawn,
+airspace, energy, metrics) is the one world all environments of a batch share."""
+
+
+def check_mixable(reference: ScenarioSpec, member: ScenarioSpec, where: str) -> None:
+    """Raise SpecError if ``member`` differs from ``reference`` in anything but its obstacles (and labels).
+
+    Environments of one batched world share their drones, sensing, episode clock, reward, goal and spawn;
+    mixing those would make the batch several worlds, so it is refused rather than approximated.
+    """
+    if member is reference:
+        return
+    ref = reference.model_dump(mode="json", exclude=set(MIXABLE_EXCLUDED))
+    got = member.model_dump(mode="json", exclude=set(MIXABLE_EXCLUDED))
+    differ = sorted(key for key in ref.keys() | got.keys() if ref.get(key) != got.get(key))
+    if differ:
+        raise SpecError(
+            where,
+            ", ".join(differ),
+            f"differs from the experiment's scenario {getattr(reference, 'name', None) or 'inline'!r}; scenarios of a "
+            "mix may differ only in their obstacles: give every member the same "
+            + ", ".join(differ),
+        )
+
+
 def obstacle_slots(scenario: ScenarioSpec) -> int:
     """M, the obstacle slots of a world of this scenario: its obstacles, or a random scenario's most."""
     return len(scenario.obstacles) if isinstance(scenario, FixedScenarioSpec) else scenario.generator.count_max

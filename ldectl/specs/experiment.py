@@ -14,6 +14,7 @@ from pydantic import Field, field_validator, model_validator
 from ldectl.names import LABEL_RULE, label_problem
 from ldectl.specs.base import FieldError, SpecModel, VersionedSpec
 from ldectl.specs.formation import FormationSpec
+from ldectl.specs.mixing import FormationMixSpec, ScenarioMixSpec
 from ldectl.specs.limits import MAX_BATCH, MAX_LAYER_WIDTH, MAX_LAYERS, MAX_MINIBATCH, SEED_MAX, SEEDS_PER_EXPERIMENT
 from ldectl.specs.onpolicy import ComaSpec, IppoSpec, MappoSpec, TarmacSpec
 from ldectl.specs.scenario import DroneSpec, ScenarioSpec
@@ -238,6 +239,15 @@ class TrainingSpec(SpecModel):
             "stores a default run's segments in about a quarter of the space, see docs/run-folder.md)."
         ),
     )
+    held_out_formations: list[str | FormationSpec] = Field(
+        default_factory=list,
+        max_length=32,
+        description=(
+            "Formations (names, paths or inline) each held-out evaluation also flies, on the experiment's `scenario`, "
+            "reported per formation as `held_out` records in metrics.jsonl; `best` is still picked on the distribution "
+            "trained on (ours: none)."
+        ),
+    )
     train_seed_offset: int = Field(
         default=2**40,
         ge=0,
@@ -263,6 +273,21 @@ class ExperimentSpec(VersionedSpec):
     )
     scenario: str | ScenarioSpec = Field(default="s7", description="Shipped scenario name, a path to a YAML file, or an inline scenario.")
     formation: str | FormationSpec = Field(default="diamond-9", description="Shipped formation name, a path, or an inline formation.")
+    formations: FormationMixSpec | None = Field(
+        default=None,
+        description=(
+            "Train on several formations and swarm sizes, one drawn per episode and environment (docs/swarm-sizes.md); "
+            "`formation` stays the run's reference formation (what `eval RUN` flies without --formation). Null: "
+            "`formation` alone (ours)."
+        ),
+    )
+    scenarios: ScenarioMixSpec | None = Field(
+        default=None,
+        description=(
+            "Train on several scenarios, one drawn per episode and environment; they must agree on everything but "
+            "their obstacles with `scenario`, which stays the reference scenario. Null: `scenario` alone (ours)."
+        ),
+    )
     algorithm: AlgorithmSpec = Field(default_factory=LdeMaddpgSpec, description="Algorithm and its hyperparameters.")
     budget: BudgetSpec = Field(
         default_factory=lambda: BudgetSpec(steps=150_000),
