@@ -128,6 +128,9 @@ GEOMETRY = [
     ("circle", {"count": 2}, 2),
     ("circle", {"count": 16}, 16),
     ("circle", {"count": 40}, 40),
+    ("shell", {"count": 2}, 2),
+    ("shell", {"count": 40}, 40),
+    ("shell", {"count": 64}, 64),
     ("points", {"points": [[0, 0, 0], [4, 0, 0], [0, 4, 3]]}, 3),
 ]
 
@@ -149,7 +152,7 @@ def test_formation_geometry(kind: str, extra: dict, count: int, pose: dict) -> N
         assert spec.min_slot_distance() == pytest.approx(brute.min())
     else:
         assert math.isinf(spec.min_slot_distance())
-    if pose.get("plane") != "vertical" and kind != "points":
+    if pose.get("plane") != "vertical" and kind not in ("points", "shell"):
         assert np.all(slots[:, 2] == 0.0)
 
 

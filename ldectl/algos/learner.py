@@ -40,6 +40,7 @@ class Batch:
     - ``rewards``:     (S, N) per-drone rewards r_i
     - ``team_reward``: (S,) the team reward of the global critic
     - ``terminated``:  (S,) bool, True when the episode ended for a reason other than the time limit
+    - ``agent_mask``:  (S, N) bool, the real drones of a padded world's transitions; None: every drone is real
     """
 
     obs: Observation
@@ -48,12 +49,14 @@ class Batch:
     team_reward: torch.Tensor
     next_obs: Observation
     terminated: torch.Tensor
+    agent_mask: torch.Tensor | None = None
 
     def with_members(self) -> Batch:
         """This batch as the batch of a group of one: every tensor with a leading member dimension of 1 (views)."""
         return Batch(obs=self.obs.map(lambda t: t.unsqueeze(0)), actions=self.actions.unsqueeze(0),
                      rewards=self.rewards.unsqueeze(0), team_reward=self.team_reward.unsqueeze(0),
-                     next_obs=self.next_obs.map(lambda t: t.unsqueeze(0)), terminated=self.terminated.unsqueeze(0))
+                     next_obs=self.next_obs.map(lambda t: t.unsqueeze(0)), terminated=self.terminated.unsqueeze(0),
+                     agent_mask=self.agent_mask.unsqueeze(0) if self.agent_mask is not None else None)
 
     @staticmethod
     def stack(batches: Sequence[Batch]) -> Batch:
@@ -65,7 +68,8 @@ class Batch:
         return Batch(obs=obs("obs"), actions=torch.stack([b.actions for b in batches]),
                      rewards=torch.stack([b.rewards for b in batches]),
                      team_reward=torch.stack([b.team_reward for b in batches]), next_obs=obs("next_obs"),
-                     terminated=torch.stack([b.terminated for b in batches]))
+                     terminated=torch.stack([b.terminated for b in batches]),
+                     agent_mask=None if batches[0].agent_mask is None else torch.stack([b.agent_mask for b in batches]))
 
 
 class Learner(Protocol):

@@ -241,6 +241,9 @@ class MaddpgFamily:
             return batch.rewards, batch.team_reward
         not_done = 1.0 - batch.terminated.to(batch.rewards.dtype)
         shaping = self.gamma * not_done.unsqueeze(-1) * self.potential(batch.next_obs) - self.potential(batch.obs)
+        if batch.agent_mask is not None:  # padded drones earn no shaping and count in no mean
+            shaping = shaping * batch.agent_mask.to(shaping.dtype)
+            return batch.rewards + shaping, batch.team_reward + shaping.sum(-1) / batch.agent_mask.sum(-1).clamp_min(1)
         return batch.rewards + shaping, batch.team_reward + shaping.mean(-1)
 
     def lookahead(self, obs: Observation, actions: torch.Tensor) -> torch.Tensor | None:
@@ -285,12 +288,13 @@ class MaddpgFamily:
         if self.target_noise > 0.0:
             next_actions = self.action_space.clip(next_actions + self._target_noise(next_actions))
         next_extra = self.lookahead(batch.next_obs, next_actions)
-        next_q = self._target_global_critic(next_z, next_actions, next_extra)
+        masked = _mask_kwargs(batch)
+        next_q = self._target_global_critic(next_z, next_actions, next_extra, **masked)
         rewards, team_reward = self.learning_rewards(batch)
         y_global = team_reward + self.gamma * not_done * next_q
         if self._target_local_critic is None:
             return y_global, None
-        next_local = self._target_local_critic(next_z, next_actions, next_extra)
+        next_local = self._target_local_critic(next_z, next_actions, next_extra, **masked)
         return y_global, rewards + self.gamma * not_done.unsqueeze(-1) * next_local
 
     def update(self, batch: Batch) -> dict[str, float]:
@@ -306,17 +310,21 @@ class MaddpgFamily:
         """
         obs, actions = batch.obs, batch.actions
         y_global, y_local = self.member_targets(batch)
+        # a padded world's transitions: every sum and mean over drones counts the real ones alone
+        masked = _mask_kwargs(batch)
+        real = batch.agent_mask.to(actions.dtype) if batch.agent_mask is not None else None
 
         # update critics
         z = self._critic_encoder(obs)
         extra = self.lookahead(obs, actions)
-        q_global = self._global_critic(z, actions, extra)  # (G, S)
+        q_global = self._global_critic(z, actions, extra, **masked)  # (G, S)
         global_loss = (y_global - q_global).square().mean(-1)
         critic_loss = global_loss
         stats = {"global_critic_loss": global_loss, "q_global": q_global.mean(-1)}
         if self._local_critic is not None and y_local is not None:
-            q_local = self._local_critic(z, actions, extra)  # (G, S, N)
-            local_loss = (y_local - q_local).square().sum(-1).mean(-1)
+            q_local = self._local_critic(z, actions, extra, **masked)  # (G, S, N)
+            local_error = (y_local - q_local).square()
+            local_loss = (local_error if real is None else local_error * real).sum(-1).mean(-1)
             critic_loss = critic_loss + self.lam * local_loss
             stats |= {"local_critic_loss": local_loss, "q_local": q_local.mean((-2, -1))}
         stats["critic_loss"] = critic_loss
@@ -332,12 +340,17 @@ class MaddpgFamily:
             raw = self._policy.actor.net(self._policy.encoder(obs))
         policy_actions = self.action_space.squash(raw)
         extra = self.lookahead(obs, policy_actions)
-        objective = self._global_critic(z, policy_actions, extra)  # (G, S)
+        objective = self._global_critic(z, policy_actions, extra, **masked)  # (G, S)
         if self._local_critic is not None and self.beta > 0.0:
-            objective = objective + self.beta * self._local_critic(z, policy_actions, extra).sum(-1)
+            local_q = self._local_critic(z, policy_actions, extra, **masked)
+            objective = objective + self.beta * (local_q if real is None else local_q * real).sum(-1)
         # A small penalty on the pre-squash output keeps the actor out of tanh
         # saturation, where its direction and speed stop receiving gradient (ours).
-        actor_loss = -objective.mean(-1) + self.action_penalty * raw.square().sum(-1).mean((-2, -1))
+        if real is None:
+            penalty = raw.square().sum(-1).mean((-2, -1))
+        else:
+            penalty = ((raw.square().sum(-1) * real).sum(-1) / real.sum(-1).clamp_min(1.0)).mean(-1)
+        actor_loss = -objective.mean(-1) + self.action_penalty * penalty
         stats["actor_loss"] = actor_loss
         stats["actor_grad_norm"] = self._step(self.actor_optimizer, actor_loss)
 
@@ -420,6 +433,11 @@ class MaddpgFamily:
 
 
 # ---------------------------------------------------------------------- building
+
+
+def _mask_kwargs(batch: Batch) -> dict[str, torch.Tensor]:
+    """The critics' ``mask`` argument for a padded world's batch; none otherwise (the plain code path)."""
+    return {} if batch.agent_mask is None else {"mask": batch.agent_mask}
 
 
 def build_maddpg_family(

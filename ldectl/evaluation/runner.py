@@ -159,14 +159,45 @@ def evaluate(
     attach = getattr(policy, "attach", None)
     if callable(attach):
         attach(world)
-
     seeds = torch.arange(seed, seed + episodes, dtype=torch.int64)
-    obs = world.reset(seeds)
-    recorder = TrajectoryRecorder(world) if save_trajectories is not None else None
+    records, recorder = rollout(world, policy, seeds, record=save_trajectories is not None, progress=progress)
+    if recorder is not None:
+        recorder.write(save_trajectories, _attrs(policy_name or _policy_label(policy), scenario, formation, episodes, seed,
+                                                 scenario_spec))
+    return EvalResult(
+        policy=policy_name or _policy_label(policy),
+        scenario=spec_label(scenario),
+        formation=spec_label(formation),
+        episodes=episodes,
+        seed=seed,
+        energy_model=scenario_spec.energy.model,
+        records=records,
+        metrics=summarize_records(records),
+        encounters=encounter_summary(records),
+        run_id=run_id,
+        device=str(world.device),
+    )
+
+
+def rollout(
+    world: World,
+    policy: Policy,
+    seeds: torch.Tensor,
+    choices: torch.Tensor | None = None,
+    *,
+    record: bool = False,
+    progress: ProgressCallback | None = None,
+) -> tuple[dict[str, np.ndarray], TrajectoryRecorder | None]:
+    """Fly ``policy`` over one episode per environment of ``world`` (episode seeds ``seeds`` (B,); ``choices``
+    (B, 2) each env's members in a mixed world) until every episode has ended: the per-episode records, and with
+    ``record`` the trajectories."""
+    episodes = world.num_envs
+    obs = world.reset(seeds) if choices is None else world.reset(seeds, choices)
+    recorder = TrajectoryRecorder(world) if record else None
     finished = torch.zeros(episodes, dtype=torch.bool, device=world.device)
     records: dict[str, np.ndarray] = {}
     # the world ends every episode by T_max; the slack only guards against a world bug
-    step_limit = scenario_spec.episode.max_steps + 2
+    step_limit = world.max_steps + 2
     dtype = world.positions.dtype
     with torch.no_grad():
         for _ in range(step_limit):
@@ -186,23 +217,7 @@ def evaluate(
             obs = result.obs
         else:
             raise RuntimeError(f"{int((~finished).sum())} episodes did not end within {step_limit} steps")
-
-    if recorder is not None:
-        recorder.write(save_trajectories, _attrs(policy_name or _policy_label(policy), scenario, formation, episodes, seed,
-                                                 scenario_spec))
-    return EvalResult(
-        policy=policy_name or _policy_label(policy),
-        scenario=spec_label(scenario),
-        formation=spec_label(formation),
-        episodes=episodes,
-        seed=seed,
-        energy_model=scenario_spec.energy.model,
-        records=records,
-        metrics=summarize_records(records),
-        encounters=encounter_summary(records),
-        run_id=run_id,
-        device=str(world.device),
-    )
+    return records, recorder
 
 
 def _store(records: dict[str, np.ndarray], values: dict[str, torch.Tensor], mask: torch.Tensor, episodes: int) -> None:

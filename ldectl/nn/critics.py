@@ -130,6 +130,15 @@ def _joined(actions: torch.Tensor, action_scale: float, extra: torch.Tensor | No
     return scaled if extra is None else torch.cat([scaled, extra], dim=-1)
 
 
+def masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Mean of ``x`` (…, N, d) over its drones, the real ones alone when ``mask`` (…, N) bool is given
+    (a padded world's transitions, docs/swarm-sizes.md): ``(…, d)``."""
+    if mask is None:
+        return x.mean(dim=-2)
+    weight = mask.unsqueeze(-1).to(x.dtype)
+    return (x * weight).sum(dim=-2) / weight.sum(dim=-2).clamp_min(1.0)
+
+
 def _rest(net: nn.Sequential, h: torch.Tensor) -> torch.Tensor:
     """``net`` after its first layer, applied to that layer's output ``h``."""
     for layer in list(net)[1:]:
@@ -143,7 +152,8 @@ class SetCritic(nn.Module):
     Q_g = ρ(mean_i φ([z_i, a_i / v_max])), φ the first hidden layer shared by
     all drones, ρ the remaining hidden layers and a scalar output.
 
-    ``forward(z (B, N, embed_dim), actions (B, N, A), extra=None) -> (B,)``.
+    ``forward(z (B, N, embed_dim), actions (B, N, A), extra=None, mask=None) -> (B,)``; ``mask`` (B, N) bool
+    pools the real drones of a padded world alone.
     """
 
     def __init__(
@@ -154,10 +164,13 @@ class SetCritic(nn.Module):
         self.head = mlp(hidden[0], hidden[1:], 1)
         self.action_scale = action_scale
 
-    def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
         first = split_linear(self.per_drone[0], [z, _joined(actions, self.action_scale, extra)])
         per_drone = _rest(self.per_drone, first)
-        return self.head(per_drone.mean(dim=-2)).squeeze(-1)
+        pooled = per_drone.mean(dim=-2) if mask is None else masked_mean(per_drone, mask)
+        return self.head(pooled).squeeze(-1)
 
 
 class ConcatCritic(nn.Module):
@@ -180,7 +193,11 @@ class ConcatCritic(nn.Module):
         self.num_agents = num_agents
         self.action_scale = action_scale
 
-    def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        if mask is not None and not bool(mask.all()):
+            raise ValueError("the concat critic cannot pool a padded swarm; use global_critic: set for mixed sizes")
         n = z.shape[-2]
         if n != self.num_agents:
             raise ValueError(
@@ -195,7 +212,8 @@ class ConcatCritic(nn.Module):
 class LocalCritic(nn.Module):
     """Q_l(z_i, a_i, z̄), z̄ the swarm's mean embedding (paper eq. 14–17); shared by all drones.
 
-    ``forward(z (B, N, embed_dim), actions (B, N, A), extra=None) -> (B, N)``.
+    ``forward(z (B, N, embed_dim), actions (B, N, A), extra=None, mask=None) -> (B, N)``; with ``mask`` (B, N)
+    bool, z̄ is the mean over the real drones of a padded world.
     """
 
     def __init__(
@@ -205,7 +223,10 @@ class LocalCritic(nn.Module):
         self.net = mlp(2 * embed_dim + action_dims + extra_dims, hidden, 1)
         self.action_scale = action_scale
 
-    def forward(self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None) -> torch.Tensor:
-        context = z.mean(dim=-2, keepdim=True)  # z̄ (…, 1, d): its product is taken once per environment
+    def forward(
+        self, z: torch.Tensor, actions: torch.Tensor, extra: torch.Tensor | None = None, mask: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        # z̄ (…, 1, d): its product is taken once per environment
+        context = z.mean(dim=-2, keepdim=True) if mask is None else masked_mean(z, mask).unsqueeze(-2)
         first = split_linear(self.net[0], [z, _joined(actions, self.action_scale, extra), context])
         return _rest(self.net, first).squeeze(-1)

@@ -31,6 +31,8 @@ STREAM_JITTER = 1
 STREAM_WALK = 2
 STREAM_LAYOUT = 3
 STREAM_SENSING = 4
+STREAM_FORMATION_DRAW = 5  # which formation of a mix an episode flies
+STREAM_SCENARIO_DRAW = 6  # which scenario of a mix an episode flies
 
 
 IntLike = TypeVar("IntLike", int, np.ndarray, torch.Tensor)

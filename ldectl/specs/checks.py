@@ -121,3 +121,54 @@ def check_training_batches(spec: ExperimentSpec, where: str) -> None:
     t = spec.training
     check_batch(scenario, formation, t.num_envs, where=where, field="training.num_envs", tape=True)
     check_batch(scenario, formation, t.eval_episodes, where=where, field="training.eval_episodes")
+    if spec.formations is not None or spec.scenarios is not None:
+        # a mixed world is as large as its largest formation with its most obstacles
+        formations = [f for m in spec.formations.members for f, _ in m.expand()] if spec.formations else [formation]
+        scenarios = [m.scenario for m in spec.scenarios.members] if spec.scenarios else [scenario]
+        if any(isinstance(x, str) for x in formations + scenarios):
+            return
+        largest = max(formations, key=lambda f: f.n_slots)
+        busiest = max(scenarios, key=obstacle_slots)
+        check_batch(busiest, largest, t.num_envs, where=where, field="training.num_envs", tape=True)
+        check_batch(busiest, largest, t.eval_episodes, where=where, field="training.eval_episodes")
+
+
+VARIABLE_N_LEARNERS = ("lde-maddpg", "gat-maddpg")
+"""Learners that train on a padded world (formations of several sizes): every network takes any N, and the
+update reads the drone mask."""
+MIXING_LEARNERS = ("lde-maddpg", "gat-maddpg", "maddpg")
+"""Learners whose loop (the off-policy loop) draws a formation and scenario per episode."""
+
+
+def check_learner_takes_mix(spec: ExperimentSpec, where: str = "experiment") -> None:
+    """Raise SpecError if the learner cannot train on the spec's mixes.
+
+    Any mix needs the off-policy loop (:data:`MIXING_LEARNERS`); formations of several sizes also need a learner
+    whose networks take any N and whose update masks padded drones (:data:`VARIABLE_N_LEARNERS` with the `set`
+    global critic)."""
+    if spec.formations is None and spec.scenarios is None:
+        return
+    kind = spec.algorithm.kind
+    if kind not in MIXING_LEARNERS:
+        raise SpecError(
+            where, "algorithm.kind",
+            f"{kind} trains in a loop that flies one formation and scenario; formation and scenario mixes train with "
+            f"{', '.join(MIXING_LEARNERS)}: drop `formations`/`scenarios` or change the algorithm",
+        )
+    if spec.formations is None:
+        return
+    sizes = {f.n_slots for m in spec.formations.members for f, _ in m.expand() if not isinstance(f, str)}
+    if len(sizes) <= 1:
+        return
+    if kind not in VARIABLE_N_LEARNERS:
+        raise SpecError(
+            where, "algorithm.kind",
+            f"{kind} cannot train on formations of several sizes ({min(sizes)}–{max(sizes)} drones): its MLP encoder "
+            f"and concat critic are built for one N; use {' or '.join(VARIABLE_N_LEARNERS)}, or formations of one size",
+        )
+    if getattr(spec.algorithm, "global_critic", "set") != "set":
+        raise SpecError(
+            where, "algorithm.global_critic",
+            "the concat global critic is built for one N and cannot train on formations of several sizes; use "
+            "global_critic: set",
+        )

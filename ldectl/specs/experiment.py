@@ -14,8 +14,8 @@ from pydantic import Field, field_validator, model_validator
 from ldectl.names import LABEL_RULE, label_problem
 from ldectl.specs.base import FieldError, SpecModel, VersionedSpec
 from ldectl.specs.formation import FormationSpec
-from ldectl.specs.mixing import FormationMixSpec, ScenarioMixSpec
 from ldectl.specs.limits import MAX_BATCH, MAX_LAYER_WIDTH, MAX_LAYERS, MAX_MINIBATCH, SEED_MAX, SEEDS_PER_EXPERIMENT
+from ldectl.specs.mixing import FormationMixSpec, ScenarioMixSpec
 from ldectl.specs.onpolicy import ComaSpec, IppoSpec, MappoSpec, TarmacSpec
 from ldectl.specs.scenario import DroneSpec, ScenarioSpec
 from ldectl.specs.shaping import ShapingSpec

@@ -218,6 +218,29 @@ class CircleFormation(_FormationBase):
         return np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
 
 
+class ShellFormation(_FormationBase):
+    """``count`` slots spread evenly over a sphere (a Fibonacci lattice): a 3-D swarm for any N.
+
+    Neighbouring slots lie about ``spacing`` apart unless ``radius`` is set (ours: R = spacing·√N / 3.6,
+    which puts the closest pair of a 64-slot shell about 3.4 m apart at the default 4 m spacing).
+    """
+
+    kind: Literal["shell"]
+    count: int = Field(ge=1, le=1024, description="Number of slots.")
+    radius: float | None = Field(default=None, gt=0.0, description="Sphere radius in metres; default from spacing.")
+
+    def pattern(self) -> np.ndarray:
+        n = self.count
+        if n == 1:
+            return np.zeros((1, 3))
+        r = self.radius if self.radius is not None else self.spacing * math.sqrt(n) / 3.6
+        k = np.arange(n) + 0.5
+        z = 1.0 - 2.0 * k / n
+        ring = np.sqrt(1.0 - z * z)
+        angle = math.pi * (3.0 - math.sqrt(5.0)) * k
+        return r * np.stack([ring * np.cos(angle), ring * np.sin(angle), z], axis=1)
+
+
 class PointsFormation(_FormationBase):
     """Explicit slot offsets in metres (3-D; centred on their mean, then yawed)."""
 
@@ -238,8 +261,11 @@ FormationSpec = Annotated[
     | LineFormation
     | WedgeFormation
     | CircleFormation
+    | ShellFormation
     | PointsFormation,
     Field(discriminator="kind"),
 ]
-FORMATION_KINDS = ("triangle", "square", "cross", "diamond", "rectangle", "grid", "line", "wedge", "circle", "points")
+FORMATION_KINDS = (
+    "triangle", "square", "cross", "diamond", "rectangle", "grid", "line", "wedge", "circle", "shell", "points",
+)
 formation_adapter: TypeAdapter[FormationSpec] = TypeAdapter(FormationSpec)

@@ -28,7 +28,7 @@ from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from ldectl.errors import CheckpointError, SpecError, UsageError, clip_repr
 from ldectl.names import LABEL_RULE, label_problem
-from ldectl.specs.checks import check_pair, check_training_batches
+from ldectl.specs.checks import check_learner_takes_mix, check_mixable, check_pair, check_training_batches
 from ldectl.specs.experiment import ALGORITHM_NAMES, ALGORITHM_SPECS, AlgorithmSpec, BudgetSpec, ExperimentSpec
 from ldectl.specs.loading import load_experiment, load_formation, load_scenario, parse_yaml_text, spec_label, validation_error
 from ldectl.specs.presets import apply_preset, revalidate
@@ -123,8 +123,64 @@ def inline_specs(spec: ExperimentSpec, *, base_dir: Path | None = None, where: s
         formation = formation.model_copy(update={"name": label})
     if scenario is not spec.scenario or formation is not spec.formation:
         spec = spec.model_copy(update={"scenario": scenario, "formation": formation})
+    spec = _inline_mixes(spec, base_dir, where)
     check_training_batches(spec, where)
     return spec
+
+
+def _inline_mixes(spec: ExperimentSpec, base_dir: Path | None, where: str) -> ExperimentSpec:
+    """``spec`` with the members of its formation and scenario mixes and its held-out formations loaded inline
+    and named, every member checked against the experiment's scenario (pairs, shared fields) and the learner
+    checked to take the mix (:func:`~ldectl.training.mixing.check_learner_takes_mix`)."""
+
+    update: dict[str, Any] = {}
+    scenario = spec.scenario
+    if spec.scenarios is not None:
+        members = []
+        for k, member in enumerate(spec.scenarios.members):
+            field = f"scenarios.members.{k}.scenario"
+            loaded = _load_named(member.scenario, load_scenario, base_dir, where, field)
+            check_mixable(scenario, loaded, f"{where}: {field}")
+            members.append(member.model_copy(update={"scenario": loaded}))
+        update["scenarios"] = spec.scenarios.model_copy(update={"members": members})
+    scenario_members = [m.scenario for m in update["scenarios"].members] if "scenarios" in update else [scenario]
+    if spec.formations is not None:
+        members = []
+        for k, member in enumerate(spec.formations.members):
+            field = f"formations.members.{k}.formation"
+            if member.formation is not None:
+                member = member.model_copy(update={"formation": _load_named(member.formation, load_formation, base_dir, where, field)})
+            for formation, _ in member.expand():
+                for sc in scenario_members:
+                    check_pair(sc, formation, where=f"{where}: {field}")
+            members.append(member)
+        update["formations"] = spec.formations.model_copy(update={"members": members})
+    if spec.training.held_out_formations:
+        held = []
+        for k, ref in enumerate(spec.training.held_out_formations):
+            field = f"training.held_out_formations.{k}"
+            formation = _load_named(ref, load_formation, base_dir, where, field)
+            check_pair(scenario, formation, where=f"{where}: {field}")
+            held.append(formation)
+        update["training"] = spec.training.model_copy(update={"held_out_formations": held})
+    if update:
+        spec = spec.model_copy(update=update)
+    check_learner_takes_mix(spec, where)
+    return spec
+
+
+def _load_named(ref: Any, load: Any, base_dir: Path | None, where: str, field: str) -> Any:
+    """A mix member or held-out formation loaded inline, named after its reference when it has no name."""
+    try:
+        loaded = load(ref, base_dir)
+    except SpecError as exc:
+        raise SpecError(where, field, exc.line()) from None
+    if getattr(loaded, "name", None) is None:
+        label = spec_label(ref) if isinstance(ref, str) else (
+            f"{loaded.kind}-{loaded.n_slots}" if hasattr(loaded, "n_slots") else f"{loaded.kind}-scenario"
+        )
+        loaded = loaded.model_copy(update={"name": label})
+    return loaded
 
 
 def resolve_pair(

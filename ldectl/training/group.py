@@ -144,6 +144,11 @@ def check_group(specs: Sequence[ExperimentSpec]) -> None:
     """Members must be one experiment but for the seed (their world and networks are shared)."""
     if not specs:
         raise ValueError("a seed group needs at least one member")
+    if specs[0].formations is not None or specs[0].scenarios is not None:
+        raise ValueError(
+            "seed groups (train --seeds) fly one formation and scenario; train a formation or scenario mix one seed "
+            "at a time (--seed N)"
+        )
     seeds = [s.seed for s in specs]
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"seeds {seeds} repeat; give each seed once")

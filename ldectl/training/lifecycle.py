@@ -28,8 +28,7 @@ import torch
 from ldectl.algos.registry import build_algorithm
 from ldectl.errors import CheckpointError, SpecError
 from ldectl.evaluation.records import metric_means
-from ldectl.evaluation.runner import EvalResult, evaluate
-from ldectl.sim import World
+from ldectl.evaluation.runner import EvalResult, encounter_summary, evaluate, rollout, summarize_records
 from ldectl.sim.device import resolve_device
 from ldectl.sim.hashing import SEED_MAX
 from ldectl.sim.threads import ThreadChoice, ThreadGovernor
@@ -48,6 +47,7 @@ from ldectl.store.checkpoint import (
 )
 from ldectl.store.metrics_h5 import rebuild_metrics_h5
 from ldectl.store.registry import Run
+from ldectl.training.mixing import Mixture
 from ldectl.training.seeds import SEEDS_PER_EXPERIMENT, STREAM_INIT, derive_seed
 from ldectl.training.world_tape import WorldTape
 
@@ -154,8 +154,9 @@ class TrainingLoop:
         self.clock = clock
         self.device = resolve_device(device or spec.device)
         t = spec.training
+        self.mixture = Mixture(spec)
         if parts is None:
-            self.world: Any = World(self.scenario, self.formation, t.num_envs, device=self.device)
+            self.world: Any = self.mixture.world(t.num_envs, self.device)
             self.algo: Any = build_algorithm(
                 spec.algorithm, self.scenario.drone, self.scenario.observation, self.world.num_agents, self.device,
                 seed=derive_seed(spec.seed, STREAM_INIT), dt=self.scenario.episode.dt,
@@ -207,7 +208,15 @@ class TrainingLoop:
 
     def begin(self) -> None:
         """Start every slot's first episode (a fresh run)."""
-        self._obs = self.world.reset(self._take_seeds(self.world.num_envs))
+        seeds = self._take_seeds(self.world.num_envs)
+        choices = self.mixture.draw(seeds, self.progress())
+        self._obs = self.world.reset(seeds) if choices is None else self.world.reset(seeds, choices)
+
+    def progress(self) -> float:
+        """The fraction of the budget spent, in [0, 1] (what a curriculum's ``from_progress`` is compared with)."""
+        if self.budget.episodes is not None:
+            return min(1.0, self.counters.episodes / self.budget.episodes)
+        return min(1.0, self.counters.frames / max(1, self.budget.steps or 1))
 
     def _take_seeds(self, k: int) -> torch.Tensor:
         """The next ``k`` training episode seeds: offset + seed·2^32 + episode number."""
@@ -346,6 +355,7 @@ class TrainingLoop:
         drone_reward = metrics["episode_reward"].cpu()
         completion = metrics["completion_rate"].cpu()
         collision = metrics["collision_rate"].cpu()
+        drawn = self.mixture.counts(self.world.choices[done.cpu()]) if self.mixture.mixed else {}
         c.episodes += k
         for row in zip((drone_reward * n).tolist(), completion.tolist(), collision.tolist(), strict=True):
             c.recent.append(list(row))
@@ -361,10 +371,16 @@ class TrainingLoop:
                 "completion_rate": float(completion.mean()),
                 "collision_rate": float(collision.mean()),
                 "episode_steps": float(metrics["steps"].double().mean()),
+                **drawn,
                 **self.exploration_record(),
             }
         )
-        self.world.reset_at(done, self._take_seeds(k))
+        seeds = self._take_seeds(k)
+        choices = self.mixture.draw(seeds, self.progress())
+        if choices is None:
+            self.world.reset_at(done, seeds)
+        else:
+            self.world.reset_at(done, seeds, choices)
         self.tape.restart(done)
 
     def _log_updates(self, extra: dict[str, Any]) -> None:
@@ -380,10 +396,13 @@ class TrainingLoop:
     def evaluate_now(self) -> EvalResult:
         """Held-out evaluation of the current policy; a new best score writes the ``best`` checkpoint."""
         c, t = self.counters, self.spec.training
-        result = evaluate(
-            self.algo.policy, self.scenario, self.formation, t.eval_episodes, t.eval_seed,
-            device=self.device, policy_name=self.spec.algorithm.kind, run_id=self.run.id if self.run else None,
-        )
+        if self.mixture.mixed:
+            result = self._evaluate_mixture()
+        else:
+            result = evaluate(
+                self.algo.policy, self.scenario, self.formation, t.eval_episodes, t.eval_seed,
+                device=self.device, policy_name=self.spec.algorithm.kind, run_id=self.run.id if self.run else None,
+            )
         score = eval_score(result.metrics)
         means = metric_means(result.metrics)
         is_best = c.best_score is None or score > c.best_score
@@ -392,11 +411,34 @@ class TrainingLoop:
             c.best_score, c.best_frame, c.best_eval = score, c.frames, means
         self._emit({"kind": "eval", "frames": c.frames, "episodes": c.episodes, "updates": c.updates,
                     "score": score, "best": is_best, "eval_episodes": t.eval_episodes, "eval_seed": t.eval_seed, **means})
+        for formation in t.held_out_formations:
+            held = evaluate(
+                self.algo.policy, self.scenario, formation, t.eval_episodes, t.eval_seed,
+                device=self.device, policy_name=self.spec.algorithm.kind, run_id=self.run.id if self.run else None,
+            )
+            self._emit({"kind": "held_out", "frames": c.frames, "episodes": c.episodes, "updates": c.updates,
+                        "formation": held.formation, "num_agents": formation.n_slots, "score": eval_score(held.metrics),
+                        "eval_episodes": t.eval_episodes, "eval_seed": t.eval_seed, **metric_means(held.metrics)})
         if is_best and self.run is not None:
             self.checkpoint_now(best=True)
         if self.on_eval is not None and self.on_eval(c.frames, score):
             self._pruned = True
         return result
+
+    def _evaluate_mixture(self) -> EvalResult:
+        """The held-out evaluation of a mixed run: episode i has seed eval_seed + i and flies the members the
+        full training distribution (progress 1) draws for that seed, all in one padded batch."""
+        t = self.spec.training
+        seeds = torch.arange(t.eval_seed, t.eval_seed + t.eval_episodes, dtype=torch.int64)
+        world = self.mixture.world(t.eval_episodes, self.device)
+        choices = self.mixture.draw(seeds, 1.0)
+        records, _ = rollout(world, self.algo.policy, seeds, choices)
+        return EvalResult(
+            policy=self.spec.algorithm.kind, scenario="mix", formation="mix", episodes=t.eval_episodes,
+            seed=t.eval_seed, energy_model=self.scenario.energy.model, records=records,
+            metrics=summarize_records(records), encounters=encounter_summary(records),
+            run_id=self.run.id if self.run else None, device=str(world.device),
+        )
 
     def _emit(self, record: dict[str, Any]) -> None:
         record = {**record, "wall_s": round(self.elapsed(), 3)}

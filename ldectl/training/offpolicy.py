@@ -33,7 +33,7 @@ from ldectl.store.footprint import replay_removed_at
 from ldectl.store.registry import Run
 from ldectl.training.exploration import NoiseSchedule, mix_uniform_actions, uniform_actions
 from ldectl.training.lifecycle import MemberParts, TrainingLoop
-from ldectl.training.replay import ReplayBuffer
+from ldectl.training.replay import AGENT_MASK, ReplayBuffer
 from ldectl.training.replay_store import ReplaySegments
 from ldectl.training.seeds import STREAM_EXPLORE, STREAM_REPLAY
 
@@ -60,6 +60,7 @@ class OffPolicyTrainer(TrainingLoop):
         parts: MemberParts | None = None,
     ) -> None:
         super().__init__(spec, run=run, device=device, budget=budget, clock=clock, parts=parts)
+        self._padded = bool(getattr(self.world, "padded", False))
         obs_spec = self.scenario.observation
         self.replay_capacity = replay_capacity or budget_capacity(self.spec, self.budget, self.world.max_steps)
         self.replay = ReplayBuffer(
@@ -69,6 +70,7 @@ class OffPolicyTrainer(TrainingLoop):
             max_neighbours=obs_spec.max_neighbours,
             max_obstacles=obs_spec.max_obstacles,
             device=self.device,
+            extra_fields={AGENT_MASK: ((self.world.num_agents,), torch.bool)} if self._padded else None,
         )
         self.noise = NoiseSchedule.from_spec(self.spec.training)
         self.segments = (
@@ -94,9 +96,14 @@ class OffPolicyTrainer(TrainingLoop):
                     actions, t.random_action_prob, self.scenario.drone, self.generators["explore"], self.algo.action_space
                 )
         actions = actions.to(self.world.dtype)
+        extra = None
+        if self._padded:  # the transition's real drones; padded ones store zero commands
+            active = self.world.active
+            actions = actions * active[..., None]
+            extra = {AGENT_MASK: active}
         result = self.step_world(actions)
         self.replay.add(obs, actions, self.algo.rewards_for(result), result.team_reward, result.obs,
-                        result.done & ~result.truncated)
+                        result.done & ~result.truncated, extra)
         self.after_step(result)
 
         # update

@@ -33,6 +33,8 @@ from ldectl.algos.learner import Batch
 from ldectl.sim.types import NEIGHBOUR_DIM, OBSTACLE_DIM, SELF_DIM, Observation
 
 DEFAULT_MAX_BYTES = 4 * 2**30
+AGENT_MASK = "agent_mask"
+"""The extra column (N,) bool a padded world's transitions carry: which drones are real (docs/swarm-sizes.md)."""
 _OBS_FIELDS = tuple(f.name for f in fields(Observation))
 
 
@@ -160,6 +162,7 @@ class ReplayBuffer:
             team_reward=picked["team_reward"],
             next_obs=observation("next_obs"),
             terminated=picked["terminated"],
+            agent_mask=picked.get(AGENT_MASK),
         )
 
     def rows(self, slots: torch.Tensor) -> dict[str, torch.Tensor]:

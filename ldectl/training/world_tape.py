@@ -3,7 +3,8 @@
 Every episode of the simulator is a pure function of its seed and its
 actions, so instead of the world's private tensors a checkpoint holds each
 slot's episode seed and the actions the slot has executed since its last
-reset; replaying those actions rebuilds the world exactly.
+reset (in a mixed world also the slot's formation and scenario members);
+replaying those actions rebuilds the world exactly.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ class WorldTape:
         self.history = torch.zeros(b, world.max_steps, n, a, device=world.device, dtype=world.dtype)
         self.episode_steps = torch.zeros(b, dtype=torch.int64, device=world.device)
         self._slots = torch.arange(b, device=world.device)
+        self.mixed = bool(getattr(world, "mixed", False))
 
     def record(self, actions: torch.Tensor) -> None:
         """Tape the actions (B, N, A) about to be flown."""
@@ -38,13 +40,16 @@ class WorldTape:
 
     def state_tensors(self) -> dict[str, torch.Tensor]:
         """The tape, the slots' seeds, and the world's positions and velocities (to check a rebuild)."""
-        return {
+        state = {
             "world/history": self.history,
             "world/episode_steps": self.episode_steps,
             "world/seeds": self.world.seeds,
             "world/positions": self.world.positions,
             "world/velocities": self.world.velocities,
         }
+        if self.mixed:
+            state["world/choices"] = self.world.choices
+        return state
 
     def restore(self, tensors: dict[str, torch.Tensor]) -> Observation:
         """Load the tape from checkpoint ``tensors`` and rebuild the world from it; returns the observation.
@@ -56,22 +61,33 @@ class WorldTape:
         self.history.copy_(tensors["world/history"])
         self.episode_steps.copy_(tensors["world/episode_steps"])
         seeds = tensors["world/seeds"].cpu()
+        choices = tensors["world/choices"].cpu() if self.mixed else None
         steps = self.episode_steps
         total = int(steps.max()) if steps.numel() else 0
         start = total - steps
-        self.world.reset(seeds)
+        if choices is None:
+            self.world.reset(seeds)
+        else:
+            self.world.reset(seeds, choices)
         for k in range(total):
             starting = start == k
             if k > 0 and bool(starting.any()):
-                self.world.reset_at(starting, seeds[starting.cpu()])
+                self._reset_at(starting, seeds, choices)
             index = k - start
             actions = self.history[self._slots, index.clamp_min(0)]
             actions = actions * (index >= 0).to(actions.dtype)[:, None, None]
             self.world.step(actions)
         fresh = steps == 0
         if total > 0 and bool(fresh.any()):
-            self.world.reset_at(fresh, seeds[fresh.cpu()])
+            self._reset_at(fresh, seeds, choices)
         return self.world.observe()
+
+    def _reset_at(self, mask: torch.Tensor, seeds: torch.Tensor, choices: torch.Tensor | None) -> None:
+        picked = mask.cpu()
+        if choices is None:
+            self.world.reset_at(mask, seeds[picked])
+        else:
+            self.world.reset_at(mask, seeds[picked], choices[picked])
 
     def matches(self, tensors: dict[str, torch.Tensor]) -> bool:
         """Whether the rebuilt world's positions and velocities equal the checkpointed ones."""
