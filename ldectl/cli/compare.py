@@ -47,10 +47,14 @@ def compare_command(
     ] = None,
     random: RandomOption = None,
     formation: Annotated[
-        str | None,
+        list[str] | None,
         typer.Option(
             "--formation",
-            help=f"Formation name or YAML path (default: the runs' common formation, else {DEFAULT_FORMATION}).",
+            help=(
+                f"Formation name or YAML path (default: the runs' common formation, else {DEFAULT_FORMATION}). "
+                "Repeat it for the swarm-size report: the comparison at each formation, one table and (--plot) one "
+                "figure of completion, collision, timeout and flight time against N."
+            ),
             show_default=False,
         ),
     ] = None,
@@ -86,17 +90,30 @@ def compare_command(
         metric = validate_metrics(metric)
         if plot is not None:  # fail before the evaluations, not after
             require_matplotlib()
-        request = CompareRequest(entries, scenario=scenario, random=random, formation=formation, episodes=episodes,
+        formations = list(formation or [])
+        request = CompareRequest(entries, scenario=scenario, random=random,
+                                 formation=formations[0] if len(formations) == 1 else None, episodes=episodes,
                                  seed=seed, baseline=baseline)
         runs = Registry(registry)
         backend = RunnerBackend(runs, device=device, checkpoint=checkpoint)
-        payload = run_compare(request, registry=runs, backend=backend, progress=progress)
-        if plot is not None:
-            plot_compare_bars(payload, plot, metric or None, per_seed=per_seed)
+        if len(formations) > 1:
+            from ldectl.evaluation.compare.sizes import run_size_compare
+            from ldectl.report.sizes import plot_sizes, sizes_table
+
+            payload = run_size_compare(request, formations, registry=runs, backend=backend, progress=progress)
+            if plot is not None:
+                plot_sizes(payload, plot)
+        else:
+            payload = run_compare(request, registry=runs, backend=backend, progress=progress)
+            if plot is not None:
+                plot_compare_bars(payload, plot, metric or None, per_seed=per_seed)
     if json_output:
         emit_json(payload)
         return
-    render_compare(app_state.out, payload, metric or None, per_seed=per_seed)
+    if len(formations) > 1:
+        app_state.out.print(sizes_table(payload))
+    else:
+        render_compare(app_state.out, payload, metric or None, per_seed=per_seed)
     if plot is not None:
         app_state.out.print(f"wrote {plot}")
 
