@@ -93,3 +93,16 @@ def test_a_scenario_mix_pads_obstacles_and_draws_each_env_its_own() -> None:
     assert world.num_obstacles == 3 and not world.padded
     world.reset(torch.tensor([5, 6]), torch.tensor([[0, 0], [0, 1]]))
     assert world.obstacle_mask.sum(1).tolist() == [1, 3]
+
+
+def test_critics_pool_the_real_drones_of_a_padded_batch_alone() -> None:
+    from ldectl.nn.critics import LocalCritic, SetCritic
+
+    torch.manual_seed(0)
+    z, a = torch.randn(5, 9, 16), torch.randn(5, 9, 3)
+    padded_z = torch.cat([z, torch.randn(5, 7, 16)], dim=1)
+    padded_a = torch.cat([a, torch.randn(5, 7, 3)], dim=1)
+    mask = torch.arange(16).expand(5, 16) < 9
+    critic, local = SetCritic(16, 3, [32, 32], 10.0), LocalCritic(16, 3, [32], 10.0)
+    _close(critic(padded_z, padded_a, mask=mask), critic(z, a))
+    _close(local(padded_z, padded_a, mask=mask)[:, :9], local(z, a))
