@@ -26,7 +26,12 @@ from ldectl.specs.scenario import ScenarioSpec
 
 OURS = re.compile(r"\bours\b", re.IGNORECASE)
 # Experiment fields documented under their own file kind instead.
-SKIP = {("experiment", "scenario"), ("experiment", "formation")}
+SKIP = {
+    ("experiment", "scenario"), ("experiment", "formation"),
+    # mix members and held-out formations are scenarios and formations: their defaults are the rows above
+    ("experiment", "formations.members[].formation"), ("experiment", "scenarios.members[].scenario"),
+}
+NO_DESCENT = {("experiment", "training.held_out_formations")}  # formations: their defaults are the rows above
 
 
 def _members(annotation: Any) -> list[type[BaseModel]]:
@@ -80,7 +85,7 @@ def _walk(spec: str, models: list[type[BaseModel]], prefix: str, rows: Rows, sco
                 row["scope"] = here
                 if here is not None:
                     row["in"].add(here[1])
-            inner = _members(field.annotation)
+            inner = _members(field.annotation) if (spec, path) not in NO_DESCENT else []
             if inner:
                 list_of = typing.get_origin(field.annotation) is list
                 _walk(spec, inner, f"{path}[]." if list_of else f"{path}.", rows, here)

@@ -228,6 +228,8 @@ class EpisodeRecorder:
         every mean over drones is then over them alone."""
         f64 = torch.float64
         hit_d, hit_o = self.hit_drone_f[:, ids] > 0.5, self.hit_obstacle_f[:, ids] > 0.5
+        if active is not None:  # parked drones never collide; the mask only makes that explicit
+            hit_d, hit_o = hit_d & active, hit_o & active
         hit = hit_d | hit_o
         arrived = self.arrived_f[:, ids] > 0.5
         completed = arrived & ~hit
