@@ -356,8 +356,15 @@ class TrainingLoop:
         completion = metrics["completion_rate"].cpu()
         collision = metrics["collision_rate"].cpu()
         drawn = self.mixture.counts(self.world.choices[done.cpu()]) if self.mixture.mixed else {}
+        swarm_reward = float(drone_reward.mean()) * n
+        if getattr(self.world, "padded", False):  # each episode's swarm is its own formation's N
+            sizes = self.world.active[done].sum(1).cpu().to(drone_reward.dtype)
+            swarm = drone_reward * sizes
+            swarm_reward = float(swarm.mean())
+        else:
+            swarm = drone_reward * n
         c.episodes += k
-        for row in zip((drone_reward * n).tolist(), completion.tolist(), collision.tolist(), strict=True):
+        for row in zip(swarm.tolist(), completion.tolist(), collision.tolist(), strict=True):
             c.recent.append(list(row))
         del c.recent[: max(0, len(c.recent) - self.spec.training.num_envs)]
         self._emit(
@@ -366,7 +373,7 @@ class TrainingLoop:
                 "frames": c.frames,
                 "episodes": c.episodes,
                 "batch_episodes": k,
-                "swarm_reward": float(drone_reward.mean()) * n,
+                "swarm_reward": swarm_reward,
                 "drone_reward": float(drone_reward.mean()),
                 "completion_rate": float(completion.mean()),
                 "collision_rate": float(collision.mean()),
