@@ -53,6 +53,7 @@ from ldectl.sim.speed_limit import limit_command
 from ldectl.sim.types import Observation
 from ldectl.specs.checks import check_mixable, check_pair
 from ldectl.specs.formation import FormationSpec
+from ldectl.specs.obstacles import ObstacleSpec
 from ldectl.specs.scenario import REWARD_TERMS, FixedScenarioSpec, RandomScenarioSpec, ScenarioSpec
 
 _MIN_LENGTH_SCALE = 1e-6  # m: below this the default L falls back to 1 m (a swarm spawned on its slots)
@@ -257,7 +258,9 @@ class World:
             raise ValueError(f"choices name members outside {len(self.formations)} formations and {len(self.scenarios)} scenarios")
         return out
 
-    def _mixed_starts(self, seeds: torch.Tensor, choices: torch.Tensor) -> tuple[np.ndarray, ...]:
+    def _mixed_starts(
+        self, seeds: torch.Tensor, choices: torch.Tensor
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[list[ObstacleSpec]]]:
         """Start points, slots (k, N, 3), length scales (k,), real-drone mask (k, N) and obstacle lists of the
         member pairs ``choices`` (k, 2) of a mixed world; padded drones start parked, on their own slot."""
         k, n, sc = seeds.numel(), self._n, self.scenario
