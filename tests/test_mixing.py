@@ -180,3 +180,21 @@ def test_train_config_with_formation_and_scenario_mixes_via_the_cli(tmp_path: Pa
     result = CliRunner().invoke(app, ["train", "--config", str(refused), "--registry", str(tmp_path / "reg")])
     assert result.exit_code == 3
     assert "Error:" in result.output and "several sizes" in result.output
+
+
+def test_compare_with_several_formations_is_the_swarm_size_report(tmp_path: Path) -> None:
+    args = ["compare", "apf", "straight", "--random", "2", "--formation", "circle-16", "--formation", "diamond-9",
+            "--registry", str(tmp_path / "reg")]
+    result = CliRunner().invoke(app, [*args, "--json", "--plot", str(tmp_path / "sizes.png")], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    assert [(s["formation"], s["num_agents"]) for s in payload["sizes"]] == [("diamond-9", 9), ("circle-16", 16)]
+    assert payload["entries"] == ["apf", "straight"] and payload["episodes"] == 2
+    apf = payload["sizes"][1]["compare"]["entries"][0]
+    assert apf["entry"] == "apf" and apf["metrics"]["completion_rate"]["mean"] == 1.0
+    assert (tmp_path / "sizes.png").stat().st_size > 0
+    table = CliRunner().invoke(app, args, catch_exceptions=False)
+    assert table.exit_code == 0 and "circle-16" in table.stdout and "timeout" in table.stdout
+    refused = CliRunner().invoke(app, ["compare", "apf", "--scenario", "all-paper", "--formation", "diamond-9",
+                                       "--formation", "circle-16", "--registry", str(tmp_path / "reg")])
+    assert refused.exit_code == 2 and "all-paper" in refused.output

@@ -43,34 +43,42 @@ def sizes_table(payload: Mapping[str, Any]) -> Table:
 
 
 def plot_sizes(payload: Mapping[str, Any], out: Path | str) -> Path:
-    """Draw :data:`SIZE_METRICS` against N, one line per entry, into ``out`` (PNG)."""
+    """Draw :data:`SIZE_METRICS` against N into ``out`` (PNG): one panel per metric, one line per entry.
+
+    The x axis has one tick per formation in N order (labelled with its name and N), so two formations of the
+    same size (grid-40 and circle-40) stand side by side instead of on one vertical line.
+    """
     require_matplotlib()
     import matplotlib.pyplot as plt
 
     rows = size_rows(dict(payload))
+    sizes = list(payload["sizes"])
+    position = {size["formation"]: k for k, size in enumerate(sizes)}
     labels = list(dict.fromkeys(r["label"] for r in rows))
     algos = [next(r["algo"] for r in rows if r["label"] == label) for label in labels]
     colors = colors_for(algos)
     with plt.rc_context(RC_PARAMS):
-        fig, axes = plt.subplots(1, len(SIZE_METRICS), figsize=(4.0 * len(SIZE_METRICS), 3.6), squeeze=False)
+        width = max(4.0, 0.7 * len(sizes))
+        fig, axes = plt.subplots(1, len(SIZE_METRICS), figsize=(width * len(SIZE_METRICS), 3.9), squeeze=False)
         for ax, metric in zip(axes[0], SIZE_METRICS, strict=True):
             scale = display_scale(metric)
             for label, color in zip(labels, colors, strict=True):
                 mine = [r for r in rows if r["label"] == label and r.get(metric) and r[metric].get("mean") is not None]
                 if not mine:
                     continue
-                n = [r["num_agents"] for r in mine]
+                x = [position[r["formation"]] for r in mine]
                 mean = [r[metric]["mean"] * scale for r in mine]
-                lo = [m - (r[metric].get("ci95") or [None, None])[0] * scale if r[metric].get("ci95") else 0.0
-                      for m, r in zip(mean, mine, strict=True)]
-                hi = [(r[metric].get("ci95") or [None, None])[1] * scale - m if r[metric].get("ci95") else 0.0
-                      for m, r in zip(mean, mine, strict=True)]
-                ax.errorbar(n, mean, yerr=[lo, hi], marker="o", capsize=3, color=color, label=label)
+                ci = [r[metric].get("ci95") or [r[metric]["mean"], r[metric]["mean"]] for r in mine]
+                lo = [m - c[0] * scale for m, c in zip(mean, ci, strict=True)]
+                hi = [c[1] * scale - m for m, c in zip(mean, ci, strict=True)]
+                ax.errorbar(x, mean, yerr=[lo, hi], marker="o", capsize=3, color=color, label=label)
             ax.set_title(metric_label(metric))
-            ax.set_xlabel("drones N")
-            ax.set_xticks(sorted({r["num_agents"] for r in rows}))
+            ax.set_xticks(range(len(sizes)))
+            ax.set_xticklabels([f"{s['formation']}\nN={s['num_agents']}" for s in sizes], fontsize=7)
+            ax.set_xlim(-0.5, len(sizes) - 0.5)
         axes[0][0].legend(loc="best")
-        fig.suptitle(f"{payload.get('scenario')} · {payload.get('episodes')} episodes per size · error bars: 95% CI")
+        fig.suptitle(f"{payload.get('scenario')} · {payload.get('episodes')} episodes per formation · "
+                     "error bars: 95% CI · flight time over successful episodes only")
         fig.tight_layout()
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
