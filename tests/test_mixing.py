@@ -181,6 +181,10 @@ def test_train_config_with_formation_and_scenario_mixes_via_the_cli(tmp_path: Pa
     assert result.exit_code == 3
     assert "Error:" in result.output and "several sizes" in result.output
 
+    grouped = CliRunner().invoke(app, ["train", "--config", str(config), "--seeds", "0-1", "--registry", str(tmp_path / "g")])
+    assert grouped.exit_code == 2 and "one seed at a time" in grouped.output
+    assert not (tmp_path / "g" / "runs").exists() or not any((tmp_path / "g" / "runs").iterdir())
+
 
 def test_compare_with_several_formations_is_the_swarm_size_report(tmp_path: Path) -> None:
     args = ["compare", "apf", "straight", "--random", "2", "--formation", "circle-16", "--formation", "diamond-9",

@@ -85,6 +85,11 @@ def train_group(
     if not seeds:
         raise UsageError("--seeds names no seed", "command line", "give at least one seed")
     spec = inline_specs(spec)
+    if spec.formations is not None or spec.scenarios is not None:  # before any run folder is made
+        raise UsageError(
+            "--seeds with formation or scenario mixes", "command line",
+            "seed groups fly one formation and scenario: train a mix one seed at a time (--seed N)",
+        )
     specs = [spec.model_copy(update={"seed": int(seed)}) for seed in seeds]
     runs = [new_run_for(registry, member) for member in specs]
     group = {"id": GROUP_PREFIX + runs[0].id, "seeds": [int(s) for s in seeds], "runs": [r.id for r in runs]}
