@@ -18,9 +18,9 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
@@ -41,77 +41,11 @@ from ldectl.store.metrics_h5 import rebuild_metrics_h5
 from ldectl.store.registry import Run
 from ldectl.store.state_tensors import join_state, restore_rng_state, rng_state_tensors, split_state
 from ldectl.training.mixing import Mixture
+from ldectl.training.progress import Counters, MemberParts, ProgressSnapshot, TrainObserver, eval_score
 from ldectl.training.seeds import SEEDS_PER_EXPERIMENT, STREAM_INIT, derive_seed
 from ldectl.training.world_tape import WorldTape
 
 logger = logging.getLogger(__name__)
-
-
-def eval_score(metrics: dict[str, dict[str, Any]]) -> float:
-    """The score that picks ``best``: completion rate − collision rate (means over eval episodes)."""
-    completion = metrics.get("completion_rate", {}).get("mean")
-    collision = metrics.get("collision_rate", {}).get("mean")
-    return float(completion or 0.0) - float(collision or 0.0)
-
-
-@dataclass
-class Counters:
-    """Everything the loop counts; stored as JSON in each checkpoint (floats round-trip exactly)."""
-
-    frames: int = 0
-    env_steps: int = 0
-    episodes: int = 0
-    episodes_started: int = 0
-    updates: int = 0
-    update_credit: float = 0.0
-    next_eval: int = 0
-    next_checkpoint: int = 0
-    next_log: int = 0
-    best_score: float | None = None
-    best_frame: int | None = None
-    last_eval_frame: int | None = None
-    last_checkpoint_frame: int | None = None
-    loss_sums: dict[str, float] = field(default_factory=dict)
-    loss_count: int = 0
-    recent: list[list[float]] = field(default_factory=list)  # [swarm reward, completion, collision] of recent episodes
-    last_eval: dict[str, float | None] | None = None
-    best_eval: dict[str, float | None] | None = None
-    wall_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class ProgressSnapshot:
-    """What a progress display shows; ``done``/``total`` count frames or episodes (``unit``)."""
-
-    unit: str
-    done: int
-    total: int
-    frames: int
-    episodes: int
-    swarm_reward: float | None
-    completion: float | None
-    collision: float | None
-    best_score: float | None
-
-
-class TrainObserver(Protocol):
-    """Receives progress (the CLI's rich bar is one; tests pass none)."""
-
-    def start(self, snapshot: ProgressSnapshot) -> None: ...
-
-    def update(self, snapshot: ProgressSnapshot) -> None: ...
-
-    def stop(self) -> None: ...
-
-
-@dataclass(frozen=True)
-class MemberParts:
-    """What a member of a seed group borrows from its group instead of building (see :mod:`ldectl.training.group`):
-    its slice of the group's world, its view of the stacked learner, and its slice of the world's tape."""
-
-    world: Any
-    algo: Any
-    tape: Any
 
 
 class TrainingLoop:
