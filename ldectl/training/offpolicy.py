@@ -29,12 +29,11 @@ import torch
 from ldectl.algos.learner import Batch
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.store.checkpoint import Checkpoint
-from ldectl.store.footprint import replay_removed_at
 from ldectl.store.registry import Run
 from ldectl.training.exploration import NoiseSchedule, mix_uniform_actions, uniform_actions
 from ldectl.training.lifecycle import MemberParts, TrainingLoop
 from ldectl.training.replay import AGENT_MASK, ReplayBuffer
-from ldectl.training.replay_store import ReplaySegments
+from ldectl.training.replay_store import ReplaySegments, restore_or_refill
 from ldectl.training.seeds import STREAM_EXPLORE, STREAM_REPLAY
 
 
@@ -144,24 +143,7 @@ class OffPolicyTrainer(TrainingLoop):
 
     def load_loop_state(self, checkpoint: Checkpoint) -> None:
         """Restore the buffer exactly, or start it empty where the run's replay was removed for this checkpoint."""
-        self.replay_refill = int(checkpoint.json_blobs.get("replay_refill", 0))
-        if self.segments is None or self.run is None:
-            return
-        frames = self.counters.frames
-        removed = replay_removed_at(self.run.manifest)
-        if removed is None or removed < frames:
-            self.segments.restore(self.replay, checkpoint.json_blobs["replay"])
-            return
-        self.segments.start_empty(frames)
-        t = self.spec.training
-        self.replay_refill = min(self.replay.capacity, max(t.warmup_steps, self.spec.algorithm.batch_size))
-        self.notes.append({
-            "kind": "replay-refilled", "frames": frames, "refill": self.replay_refill,
-            "message": f"run {self.run.id}: its replay was removed at frame {removed} (a finished run keeps none unless "
-                       "training.keep_replay), so training goes on with an empty buffer refilled from the policy; "
-                       f"updates resume once it holds {self.replay_refill} transitions. The continuation is not the "
-                       "one an uninterrupted longer run would have flown.",
-        })
+        restore_or_refill(self, checkpoint)
 
     def prune_persistent(self) -> None:
         if self.segments is not None:

@@ -19,6 +19,7 @@ from ldectl.errors import CheckpointError
 from ldectl.store.checkpoint import load_checkpoint, save_checkpoint
 from ldectl.store.disk import writing
 from ldectl.store.faults import fault_point
+from ldectl.store.footprint import replay_removed_at
 from ldectl.training.replay import ReplayBuffer
 
 
@@ -128,3 +129,30 @@ class ReplaySegments:
             "capacity": torch.tensor(replay.capacity),
         }
         replay.load_state_tensors(state)
+
+
+def restore_or_refill(loop: Any, checkpoint: Any) -> None:
+    """Restore a replay-based ``loop``'s buffer from ``checkpoint`` exactly, or, where the run's replay was removed
+    for this checkpoint (a finished run keeps none unless ``training.keep_replay``), start it empty: updates then wait
+    for ``loop.replay_refill`` transitions, and ``loop.notes`` says how the continuation differs.
+
+    ``loop`` has ``replay``, ``segments``, ``run``, ``spec``, ``counters``, ``notes`` and ``replay_refill``.
+    """
+    loop.replay_refill = int(checkpoint.json_blobs.get("replay_refill", 0))
+    if loop.segments is None or loop.run is None:
+        return
+    frames = loop.counters.frames
+    removed = replay_removed_at(loop.run.manifest)
+    if removed is None or removed < frames:
+        loop.segments.restore(loop.replay, checkpoint.json_blobs["replay"])
+        return
+    loop.segments.start_empty(frames)
+    t = loop.spec.training
+    loop.replay_refill = min(loop.replay.capacity, max(t.warmup_steps, loop.spec.algorithm.batch_size))
+    loop.notes.append({
+        "kind": "replay-refilled", "frames": frames, "refill": loop.replay_refill,
+        "message": f"run {loop.run.id}: its replay was removed at frame {removed} (a finished run keeps none unless "
+                   "training.keep_replay), so training goes on with an empty buffer refilled from the policy; "
+                   f"updates resume once it holds {loop.replay_refill} transitions. The continuation is not the "
+                   "one an uninterrupted longer run would have flown.",
+    })

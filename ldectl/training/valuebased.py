@@ -47,12 +47,11 @@ from ldectl.sim.types import Observation
 from ldectl.specs.experiment import BudgetSpec, ExperimentSpec
 from ldectl.specs.resolve import inline_specs
 from ldectl.store.checkpoint import Checkpoint
-from ldectl.store.footprint import replay_removed_at
 from ldectl.store.registry import Run
 from ldectl.training.lifecycle import TrainingLoop
 from ldectl.training.offpolicy import budget_capacity
 from ldectl.training.replay import ReplayBuffer
-from ldectl.training.replay_store import ReplaySegments
+from ldectl.training.replay_store import ReplaySegments, restore_or_refill
 from ldectl.training.seeds import STREAM_EXPLORE, STREAM_REPLAY
 
 _OBS_KEYS = ("self_features", "neighbours", "neighbour_mask", "obstacles", "obstacle_mask")
@@ -209,25 +208,7 @@ class ValueBasedTrainer(TrainingLoop):
         if tuple(previous.shape) != tuple(self.previous_actions.shape):
             raise ValueError(f"previous actions of shape {tuple(previous.shape)}, expected {tuple(self.previous_actions.shape)}")
         self.previous_actions = previous.to(self.device, torch.int64)
-        self.replay_refill = int(checkpoint.json_blobs.get("replay_refill", 0))
-        if self.segments is None or self.run is None:
-            return
-        frames = self.counters.frames
-        removed = replay_removed_at(self.run.manifest)
-        if removed is None or removed < frames:
-            self.segments.restore(self.replay, checkpoint.json_blobs["replay"])
-            return
-        # a finished run's replay was removed (training.keep_replay): go on from an empty buffer
-        self.segments.start_empty(frames)
-        t = self.spec.training
-        self.replay_refill = min(self.replay.capacity, max(t.warmup_steps, self.spec.algorithm.batch_size))
-        self.notes.append({
-            "kind": "replay-refilled", "frames": frames, "refill": self.replay_refill,
-            "message": f"run {self.run.id}: its replay was removed at frame {removed} (a finished run keeps none unless "
-                       "training.keep_replay), so training goes on with an empty buffer refilled from the policy; "
-                       f"updates resume once it holds {self.replay_refill} transitions. The continuation is not the "
-                       "one an uninterrupted longer run would have flown.",
-        })
+        restore_or_refill(self, checkpoint)
 
     def prune_persistent(self) -> None:
         if self.segments is not None:
