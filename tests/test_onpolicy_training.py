@@ -13,6 +13,7 @@ from pathlib import Path
 import h5py
 import pytest
 import torch
+from damage import damage
 from typer.testing import CliRunner
 
 from ldectl.cli.main import app
@@ -270,17 +271,6 @@ def test_bench_train_times_the_on_policy_loop_and_one_rollout_update():
 def test_the_paper_preset_is_refused_for_learners_the_paper_gives_no_hyperparameters_for():
     result = invoke("train", "--algo", "mappo", "--preset", "paper", "--steps", "10")
     assert result.exit_code == 2 and result.stderr.startswith("Error: --preset paper with --algo mappo")
-
-
-def damage(path: Path) -> None:
-    """Flip one byte inside the largest tensor's stored bytes (bit rot the content hash catches)."""
-    tensors: list[tuple[int, int | None]] = []
-    with h5py.File(path, "r") as f:
-        f.visititems(lambda _, o: tensors.append((o.size, o.id.get_offset())) if isinstance(o, h5py.Dataset) else None)
-    size, offset = max(t for t in tensors if t[1] is not None)
-    data = bytearray(path.read_bytes())
-    data[offset + size // 2] ^= 0xFF
-    path.write_bytes(bytes(data))
 
 
 def test_a_damaged_checkpoint_exits_4_for_eval_and_resume(tmp_path):

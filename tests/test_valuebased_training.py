@@ -10,9 +10,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import h5py
 import pytest
 import torch
+from damage import damage
 from typer.testing import CliRunner
 
 from ldectl.cli.main import app
@@ -208,17 +208,6 @@ def test_train_eval_and_compare_through_the_commands(tmp_path, kind):
                       "--registry", registry, "--json")
     assert compared.exit_code == 0, compared.output
     assert run_id in compared.stdout and "straight" in compared.stdout
-
-
-def damage(path: Path) -> None:
-    """Flip one byte inside the largest tensor's stored bytes (bit rot the content hash catches)."""
-    with h5py.File(path, "r") as f:
-        tensors = []
-        f.visititems(lambda _, o: tensors.append((o.size, o.id.get_offset())) if isinstance(o, h5py.Dataset) else None)
-    size, offset = max(t for t in tensors if t[1] is not None)
-    data = bytearray(path.read_bytes())
-    data[offset + size // 2] ^= 0xFF
-    path.write_bytes(bytes(data))
 
 
 def test_a_damaged_checkpoint_exits_4_for_eval_and_resume(tmp_path):
