@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import h5py
 import pytest
 import torch
 from damage import damage
@@ -249,13 +248,7 @@ def test_an_on_policy_run_flies_random_scenarios_and_compares_beside_a_controlle
     assert run_id in compared.stdout and "straight" in compared.stdout
 
     best = Registry(registry).get(run_id).resolve_checkpoint("best")
-    with h5py.File(best, "r") as f:  # bit rot inside the largest tensor's stored bytes
-        tensors = []
-        f.visititems(lambda _, o: tensors.append((o.size, o.id.get_offset())) if isinstance(o, h5py.Dataset) else None)
-    size, offset = max(t for t in tensors if t[1] is not None)
-    data = bytearray(best.read_bytes())
-    data[offset + size // 2] ^= 0xFF
-    best.write_bytes(bytes(data))
+    damage(best)
     damaged = invoke("eval", run_id, "--episodes", "2", "--registry", registry)
     assert damaged.exit_code == 4 and damaged.stderr.startswith("Error: ")
 
