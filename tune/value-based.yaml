@@ -27,8 +27,8 @@ objective:
   seed: 3000000
 budget:
   trials: 16
-  frames_per_trial: 45000
+  frames_per_trial: 75000
 pruning:
   pruner: median
   startup_trials: 4
-  warmup_frames: 15000
+  warmup_frames: 60000

@@ -106,7 +106,13 @@ class BudgetSpec(SpecModel):
     """The same budget for every learner: how many trials, how many frames each."""
 
     trials: int = Field(default=16, ge=1, le=10_000, description="Trials in the study (ours).")
-    frames_per_trial: int = Field(default=45_000, ge=1, description="Training frames of each trial (ours).")
+    frames_per_trial: int = Field(
+        default=75_000, ge=1,
+        description=(
+            "Training frames of each trial (ours: a default LDE-MADDPG run on s7 completes nothing before 60k frames and "
+            "0.99 at 75k, so a shorter trial scores about 0 whatever its hyperparameters)."
+        ),
+    )
 
 
 class PruningSpec(SpecModel):
@@ -114,7 +120,13 @@ class PruningSpec(SpecModel):
 
     pruner: Literal["median", "successive_halving", "none"] = Field(default="median", description="Optuna pruner (ours: median).")
     startup_trials: int = Field(default=4, ge=0, description="Trials that are never pruned, so the median has company (ours).")
-    warmup_frames: int = Field(default=15_000, ge=0, description="Frames before a trial may be pruned (ours).")
+    warmup_frames: int = Field(
+        default=60_000, ge=0,
+        description=(
+            "Frames before a trial may be pruned (ours: before 60k frames a run that will learn still scores 0 or below, "
+            "e.g. −0.19 at 30k for the default LDE-MADDPG run, and the median of untrained trials is 0)."
+        ),
+    )
 
 
 class SamplerSpec(SpecModel):
