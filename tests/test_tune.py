@@ -20,7 +20,7 @@ from ldectl.specs.loading import load_file
 from ldectl.specs.resolve import TrainOverrides, resolve_experiment
 from ldectl.specs.tune import applicable_space
 from ldectl.store.registry import Registry
-from ldectl.tune.study import journal_path, open_study, trial_label
+from ldectl.tune.study import journal_path, open_study, sampler_seed, trial_label
 from ldectl.tune.trial import base_experiment, run_trial
 from ldectl.tune.workers import TuneRequest, load_space, run_local
 
@@ -138,9 +138,17 @@ def test_two_workers_share_a_study_without_running_a_trial_twice(tmp_path):
     status = run_local(TuneRequest(str(space), None, None, str(tmp_path / "reg"), "cpu"), jobs=2, should_stop=lambda: False)
     assert status["states"] == {"complete": 4}
     assert sorted(t["number"] for t in status["trials"]) == [0, 1, 2, 3]
+    drawn = [t["params"]["algorithm.lr_actor"] for t in status["trials"]]
+    assert len(set(drawn)) == 4  # workers started together draw different trials, not the same random ones
     runs = Registry(tmp_path / "reg").list_runs()
     names = [r["name"] for r in runs]
     assert len(runs) == 4 and len(set(names)) == 4
+
+
+def test_sampler_seeds_differ_by_worker_and_session_but_start_at_the_spaces_seed():
+    assert sampler_seed(7, 0, 0) == 7
+    seeds = {sampler_seed(7, started, worker) for started in (0, 1, 2, 5) for worker in range(4)}
+    assert len(seeds) == 16
 
 
 def test_a_killed_tune_resumes_and_loses_no_finished_trial(tmp_path):
@@ -172,6 +180,8 @@ def test_a_killed_tune_resumes_and_loses_no_finished_trial(tmp_path):
         assert after[number]["value"] == value
     runs = Registry(reg).list_runs()
     assert len({r["name"] for r in runs}) == len(runs) == 3  # the killed trial's run was resumed, not duplicated
+    drawn = [t["params"]["algorithm.lr_actor"] for t in status["trials"]]
+    assert len(set(drawn)) == 3  # the restarted tune does not draw the first session's trials again
     kind, _ = load_file(space)
     assert kind == "tune"
 

@@ -12,6 +12,7 @@ Submission, the job name and queue states reuse :mod:`ldectl.sweep.slurm`.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from dataclasses import replace
@@ -59,7 +60,7 @@ class SlurmTuneWorker(_Checkpointable):  # type: ignore[misc,valid-type]
 
         signal.signal(signal.SIGTERM, stop)
         signal.signal(signal.SIGUSR2, stop)
-        ran = worker_loop(self.request, lambda: bool(received))
+        ran = worker_loop(self.request, lambda: bool(received), int(os.environ.get("SLURM_ARRAY_TASK_ID", "0")))
         if received and callable(requeue):
             sys.stderr.write(f"ldectl: tuning worker stopped on signal {received[0]} after {ran} trials; requeueing\n")
             requeue(signal.SIGUSR2, None)  # saves checkpoint()'s submission, requeues, exits

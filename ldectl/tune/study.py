@@ -52,8 +52,19 @@ def trial_label(name: str, number: int) -> str:
     return f"tune.{name}.t{number:03d}"
 
 
-def open_study(registry: Registry, name: str, spec: TuneSpec | None = None) -> optuna.Study:
-    """The study ``name`` of ``registry``: created from ``spec`` if it does not exist, else loaded.
+SEED_STRIDE = 1_000_003  # sampler seeds of successive sessions of a study lie this far apart (ours: a prime, above any worker count)
+
+
+def sampler_seed(base: int, started: int, worker: int) -> int:
+    """The seed of one worker's sampler: the space's ``base`` seed for the first worker of a fresh study, and a
+    different stream for every other worker (``worker``) and every later session (``started`` trials already in the
+    study), so workers that start together, or a restarted tune, do not draw each other's random startup trials again."""
+    return (base + SEED_STRIDE * started + worker) % 2**32
+
+
+def open_study(registry: Registry, name: str, spec: TuneSpec | None = None, *, worker: int = 0) -> optuna.Study:
+    """The study ``name`` of ``registry``: created from ``spec`` if it does not exist, else loaded; with ``spec``, its
+    sampler is seeded for ``worker`` (:func:`sampler_seed`).
 
     Raises:
         RunNotFoundError: loading (no ``spec``) a study that does not exist.
@@ -68,7 +79,12 @@ def open_study(registry: Registry, name: str, spec: TuneSpec | None = None) -> o
     storage = JournalStorage(JournalFileBackend(str(path)))
     if spec is None:
         return optuna.load_study(study_name=name, storage=storage)
-    sampler = optuna.samplers.TPESampler(seed=spec.sampler.seed, n_startup_trials=spec.sampler.startup_trials)
+    try:
+        started = len(storage.get_all_trials(storage.get_study_id_from_name(name), deepcopy=False))
+    except KeyError:  # a new study
+        started = 0
+    seed = sampler_seed(spec.sampler.seed, started, worker)
+    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=spec.sampler.startup_trials)
     return optuna.create_study(storage=storage, study_name=name, direction="maximize", load_if_exists=True,
                                sampler=sampler, pruner=_pruner(spec))
 

@@ -60,14 +60,15 @@ def resolve_request(request: TuneRequest) -> tuple[TuneSpec, str, int, Registry]
     return spec, algo, request.trials or spec.budget.trials, Registry(request.registry)
 
 
-def worker_loop(request: TuneRequest, should_stop: Callable[[], bool] = lambda: False) -> int:
-    """Run trials of the request's study until its budget is spent or ``should_stop()``; returns trials run here."""
+def worker_loop(request: TuneRequest, should_stop: Callable[[], bool] = lambda: False, worker: int = 0) -> int:
+    """Run trials of the request's study until its budget is spent or ``should_stop()``; returns trials run here.
+    ``worker`` (0, 1, ...) tells workers started together apart, so their samplers draw different trials."""
     spec, algo, total, registry = resolve_request(request)
     path = Path(request.space_path)
     space = applicable_space(spec, algo)
     base = base_experiment(spec, algo, path.parent)
     name = study_name(spec, algo)
-    study = open_study(registry, name, spec)
+    study = open_study(registry, name, spec, worker=worker)
     if "algorithm" not in study.user_attrs:
         study.set_user_attr("algorithm", algo)
         study.set_user_attr("space", spec.name)
@@ -95,7 +96,7 @@ def worker_loop(request: TuneRequest, should_stop: Callable[[], bool] = lambda: 
     return ran
 
 
-def _worker_main(request: TuneRequest, threads: int) -> None:
+def _worker_main(request: TuneRequest, threads: int, worker: int) -> None:
     """A worker process: its share of the threads; SIGINT/SIGTERM checkpoint the trial in hand and stop."""
     import torch
 
@@ -103,7 +104,7 @@ def _worker_main(request: TuneRequest, threads: int) -> None:
     received: list[int] = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: received.append(signum))
-    worker_loop(request, lambda: bool(received))
+    worker_loop(request, lambda: bool(received), worker)
 
 
 def run_local(request: TuneRequest, jobs: int, should_stop: Callable[[], bool]) -> dict[str, Any]:
@@ -117,7 +118,7 @@ def run_local(request: TuneRequest, jobs: int, should_stop: Callable[[], bool]) 
         env_before = os.environ.get("OMP_NUM_THREADS")
         os.environ["OMP_NUM_THREADS"] = str(threads)  # each worker its share of the cores
         try:
-            workers = [context.Process(target=_worker_main, args=(request, threads)) for _ in range(jobs)]
+            workers = [context.Process(target=_worker_main, args=(request, threads, k)) for k in range(jobs)]
             for w in workers:
                 w.start()
             for w in workers:
