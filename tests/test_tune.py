@@ -196,3 +196,28 @@ def test_on_policy_and_value_based_learners_tune_by_the_same_protocol(tmp_path, 
     run = Registry(tmp_path / "reg").get(status["trials"][0]["run_id"])
     assert run.manifest["algo"] == algo and run.manifest["status"] == "finished"
     assert isinstance(status["trials"][0]["value"], float)
+
+
+def test_sigterm_to_a_tune_of_several_workers_stops_every_worker_with_its_trial_kept(tmp_path):
+    space = write_space(tmp_path, budget={"trials": 4, "frames_per_trial": 40_000})  # far longer than the test waits
+    reg = tmp_path / "reg"
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "ldectl", "tune", str(space), "--jobs", "2", "--registry", str(reg)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    name = "tiny-lde-maddpg"
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline:
+            time.sleep(0.5)
+            runs = Registry(reg).list_runs() if (reg / "runs").is_dir() else []
+            if len([r for r in runs if r.get("status") == "running"]) == 2:
+                break
+        proc.send_signal(signal.SIGTERM)  # to the parent alone, as a job scheduler sends it
+        proc.wait(timeout=90)  # the workers checkpoint their trials and stop, long before those trials would end
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    runs = Registry(reg).list_runs()
+    assert len(runs) == 2 and all(r["status"] == "interrupted" for r in runs)  # both workers stopped, checkpointed
+    trials = open_study(Registry(reg), name).get_trials()
+    assert all(t.state != optuna.trial.TrialState.FAIL for t in trials)

@@ -107,6 +107,20 @@ def _worker_main(request: TuneRequest, threads: int, worker: int) -> None:
     worker_loop(request, lambda: bool(received), worker)
 
 
+def _wait_for(workers: list[Any], should_stop: Callable[[], bool], poll_s: float = 0.5) -> None:
+    """Join the worker processes; once ``should_stop()`` (a signal to this process alone, e.g. SIGTERM from a job
+    scheduler), pass SIGTERM on to every worker still running, so each checkpoints its trial and stops."""
+    while alive := [w for w in workers if w.is_alive()]:
+        if should_stop():
+            for w in alive:
+                if w.pid is not None:
+                    os.kill(w.pid, signal.SIGTERM)
+            for w in alive:
+                w.join()
+            return
+        alive[0].join(timeout=poll_s)
+
+
 def run_local(request: TuneRequest, jobs: int, should_stop: Callable[[], bool]) -> dict[str, Any]:
     """Tune with ``jobs`` workers on this machine (in this process when ``jobs`` is 1); returns the study status."""
     spec, algo, _, registry = resolve_request(request)
@@ -121,8 +135,7 @@ def run_local(request: TuneRequest, jobs: int, should_stop: Callable[[], bool]) 
             workers = [context.Process(target=_worker_main, args=(request, threads, k)) for k in range(jobs)]
             for w in workers:
                 w.start()
-            for w in workers:
-                w.join()
+            _wait_for(workers, should_stop)
         finally:
             if env_before is None:
                 os.environ.pop("OMP_NUM_THREADS", None)
