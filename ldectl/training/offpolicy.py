@@ -33,11 +33,11 @@ from ldectl.store.registry import Run
 from ldectl.training.exploration import NoiseSchedule, mix_uniform_actions, uniform_actions
 from ldectl.training.lifecycle import MemberParts, TrainingLoop
 from ldectl.training.replay import AGENT_MASK, ReplayBuffer
-from ldectl.training.replay_store import ReplaySegments, restore_or_refill
+from ldectl.training.replay_store import PersistentReplay, ReplaySegments
 from ldectl.training.seeds import STREAM_EXPLORE, STREAM_REPLAY
 
 
-class OffPolicyTrainer(TrainingLoop):
+class OffPolicyTrainer(PersistentReplay, TrainingLoop):
     """The lifecycle plus a replay buffer, the exploration schedule and the update ratio.
 
     The buffer holds ``min(buffer_size, transitions the budget can produce)``
@@ -130,35 +130,11 @@ class OffPolicyTrainer(TrainingLoop):
     # -- the replay on disk ----------------------------------------------------
 
     def loop_state(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        blobs: dict[str, Any] = {"replay_capacity": self.replay_capacity}
-        if self.replay_refill:
-            blobs["replay_refill"] = self.replay_refill
-        return {}, blobs
-
-    def write_persistent(self) -> dict[str, Any]:
-        """Write the transitions added since the last checkpoint as a segment; the blob lists the segments."""
-        if self.segments is None:
-            return {}
-        return {"replay": self.segments.write(self.replay, self.counters.frames)}  # every frame adds one transition
+        return {}, self.replay_blobs()
 
     def load_loop_state(self, checkpoint: Checkpoint) -> None:
         """Restore the buffer exactly, or start it empty where the run's replay was removed for this checkpoint."""
-        restore_or_refill(self, checkpoint)
-
-    def prune_persistent(self) -> None:
-        if self.segments is not None:
-            self.segments.prune()
-
-    def discard_persistent(self) -> None:
-        """Delete every replay segment (a run restarted from scratch)."""
-        if self.run is not None:
-            for path in (self.run.dir / "replay").glob("seg_*.h5"):
-                path.unlink()
-
-    @classmethod
-    def resume_options(cls, checkpoint: Checkpoint) -> dict[str, Any]:
-        """Constructor arguments a resumed run takes from its checkpoint: the replay capacity it started with."""
-        return {"replay_capacity": checkpoint.json_blobs.get("replay_capacity")}
+        self.restore_replay(checkpoint)
 
 
 def budget_capacity(spec: ExperimentSpec, budget: BudgetSpec, max_steps: int) -> int:

@@ -131,28 +131,70 @@ class ReplaySegments:
         replay.load_state_tensors(state)
 
 
-def restore_or_refill(loop: Any, checkpoint: Any) -> None:
-    """Restore a replay-based ``loop``'s buffer from ``checkpoint`` exactly, or, where the run's replay was removed
-    for this checkpoint (a finished run keeps none unless ``training.keep_replay``), start it empty: updates then wait
-    for ``loop.replay_refill`` transitions, and ``loop.notes`` says how the continuation differs.
+class PersistentReplay:
+    """The replay's part of a replay-based loop's checkpoints (the off-policy and the value-based loop): the
+    capacity it started with and a pending refill in the checkpoint's blobs, the buffer as write-once segments.
 
-    ``loop`` has ``replay``, ``segments``, ``run``, ``spec``, ``counters``, ``notes`` and ``replay_refill``.
+    A loop derives from this before :class:`~ldectl.training.lifecycle.TrainingLoop` and sets ``replay``,
+    ``replay_capacity``, ``replay_refill`` (0) and ``segments`` (None without a run).
     """
-    loop.replay_refill = int(checkpoint.json_blobs.get("replay_refill", 0))
-    if loop.segments is None or loop.run is None:
-        return
-    frames = loop.counters.frames
-    removed = replay_removed_at(loop.run.manifest)
-    if removed is None or removed < frames:
-        loop.segments.restore(loop.replay, checkpoint.json_blobs["replay"])
-        return
-    loop.segments.start_empty(frames)
-    t = loop.spec.training
-    loop.replay_refill = min(loop.replay.capacity, max(t.warmup_steps, loop.spec.algorithm.batch_size))
-    loop.notes.append({
-        "kind": "replay-refilled", "frames": frames, "refill": loop.replay_refill,
-        "message": f"run {loop.run.id}: its replay was removed at frame {removed} (a finished run keeps none unless "
-                   "training.keep_replay), so training goes on with an empty buffer refilled from the policy; "
-                   f"updates resume once it holds {loop.replay_refill} transitions. The continuation is not the "
-                   "one an uninterrupted longer run would have flown.",
-    })
+
+    replay: ReplayBuffer
+    replay_capacity: int
+    replay_refill: int
+    segments: ReplaySegments | None
+    run: Any
+    spec: Any
+    counters: Any
+    notes: list[dict[str, Any]]
+
+    def replay_blobs(self) -> dict[str, Any]:
+        """The JSON blobs a checkpoint keeps for the replay."""
+        blobs: dict[str, Any] = {"replay_capacity": self.replay_capacity}
+        if self.replay_refill:
+            blobs["replay_refill"] = self.replay_refill
+        return blobs
+
+    def write_persistent(self) -> dict[str, Any]:
+        """Write the transitions added since the last checkpoint as a segment; the blob lists the segments."""
+        if self.segments is None:
+            return {}
+        return {"replay": self.segments.write(self.replay, self.counters.frames)}  # every frame adds one transition
+
+    def prune_persistent(self) -> None:
+        if self.segments is not None:
+            self.segments.prune()
+
+    def discard_persistent(self) -> None:
+        """Delete every replay segment (a run restarted from scratch)."""
+        if self.run is not None:
+            for path in (self.run.dir / "replay").glob("seg_*.h5"):
+                path.unlink()
+
+    def restore_replay(self, checkpoint: Any) -> None:
+        """Restore the buffer from ``checkpoint`` exactly, or, where the run's replay was removed for this checkpoint
+        (a finished run keeps none unless ``training.keep_replay``), start it empty: updates then wait for
+        ``replay_refill`` transitions, and ``notes`` says how the continuation differs."""
+        self.replay_refill = int(checkpoint.json_blobs.get("replay_refill", 0))
+        if self.segments is None or self.run is None:
+            return
+        frames = self.counters.frames
+        removed = replay_removed_at(self.run.manifest)
+        if removed is None or removed < frames:
+            self.segments.restore(self.replay, checkpoint.json_blobs["replay"])
+            return
+        self.segments.start_empty(frames)
+        t = self.spec.training
+        self.replay_refill = min(self.replay.capacity, max(t.warmup_steps, self.spec.algorithm.batch_size))
+        self.notes.append({
+            "kind": "replay-refilled", "frames": frames, "refill": self.replay_refill,
+            "message": f"run {self.run.id}: its replay was removed at frame {removed} (a finished run keeps none unless "
+                       "training.keep_replay), so training goes on with an empty buffer refilled from the policy; "
+                       f"updates resume once it holds {self.replay_refill} transitions. The continuation is not the "
+                       "one an uninterrupted longer run would have flown.",
+        })
+
+    @classmethod
+    def resume_options(cls, checkpoint: Any) -> dict[str, Any]:
+        """Constructor arguments a resumed run takes from its checkpoint: the replay capacity it started with."""
+        return {"replay_capacity": checkpoint.json_blobs.get("replay_capacity")}

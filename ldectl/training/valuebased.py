@@ -51,7 +51,7 @@ from ldectl.store.registry import Run
 from ldectl.training.lifecycle import TrainingLoop
 from ldectl.training.offpolicy import budget_capacity
 from ldectl.training.replay import ReplayBuffer
-from ldectl.training.replay_store import ReplaySegments, restore_or_refill
+from ldectl.training.replay_store import PersistentReplay, ReplaySegments
 from ldectl.training.seeds import STREAM_EXPLORE, STREAM_REPLAY
 
 _OBS_KEYS = ("self_features", "neighbours", "neighbour_mask", "obstacles", "obstacle_mask")
@@ -76,7 +76,7 @@ class EpsilonSchedule:
         return self.start + (self.finish - self.start) * progress
 
 
-class ValueBasedTrainer(TrainingLoop):
+class ValueBasedTrainer(PersistentReplay, TrainingLoop):
     """The lifecycle plus ε-greedy collection, a replay of transitions with global states, and sequence batches.
 
     The replay holds ``min(buffer_size, transitions the budget can produce)``
@@ -192,35 +192,11 @@ class ValueBasedTrainer(TrainingLoop):
     # -- state beyond the lifecycle's -----------------------------------------------
 
     def loop_state(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        blobs: dict[str, Any] = {"replay_capacity": self.replay_capacity}
-        if self.replay_refill:
-            blobs["replay_refill"] = self.replay_refill
-        return {_PREVIOUS: self.previous_actions.cpu()}, blobs
-
-    def write_persistent(self) -> dict[str, Any]:
-        """Write the transitions added since the last checkpoint as a segment; the blob lists the segments."""
-        if self.segments is None:
-            return {}
-        return {"replay": self.segments.write(self.replay, self.counters.frames)}  # every frame adds one transition
+        return {_PREVIOUS: self.previous_actions.cpu()}, self.replay_blobs()
 
     def load_loop_state(self, checkpoint: Checkpoint) -> None:
         previous = checkpoint.tensors[_PREVIOUS]
         if tuple(previous.shape) != tuple(self.previous_actions.shape):
             raise ValueError(f"previous actions of shape {tuple(previous.shape)}, expected {tuple(self.previous_actions.shape)}")
         self.previous_actions = previous.to(self.device, torch.int64)
-        restore_or_refill(self, checkpoint)
-
-    def prune_persistent(self) -> None:
-        if self.segments is not None:
-            self.segments.prune()
-
-    def discard_persistent(self) -> None:
-        """Delete every replay segment (a run restarted from scratch)."""
-        if self.run is not None:
-            for path in (self.run.dir / "replay").glob("seg_*.h5"):
-                path.unlink()
-
-    @classmethod
-    def resume_options(cls, checkpoint: Checkpoint) -> dict[str, Any]:
-        """Constructor arguments a resumed run takes from its checkpoint: the replay capacity it started with."""
-        return {"replay_capacity": checkpoint.json_blobs.get("replay_capacity")}
+        self.restore_replay(checkpoint)
