@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from ldectl.algos.onpolicy import OnPolicyBase, build_actor_body, build_encoder, gradient_step, minibatches, seeded
+from ldectl.algos.onpolicy import OnPolicyBase, build_actor_body, build_encoder, gradient_step, minibatches
 from ldectl.algos.rollout import Rollout, lambda_returns, next_values
 from ldectl.algos.shaping import progress_shaping, shaping_enabled
 from ldectl.errors import SpecError
@@ -46,6 +46,7 @@ from ldectl.nn.actor import ActionSpace
 from ldectl.nn.critics import NEIGHBOUR_REACH, Lookahead
 from ldectl.nn.discrete import VelocityTable
 from ldectl.nn.policy_heads import CategoricalPolicy
+from ldectl.nn.seeding import seeded
 from ldectl.nn.values import CounterfactualCritic, ValueNorm
 from ldectl.sim.types import Observation
 from ldectl.specs.actions import DiscreteVelocitySpec

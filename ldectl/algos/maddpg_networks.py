@@ -13,6 +13,7 @@ from torch import nn
 from ldectl.nn.actor import ActionSpace, Actor, Policy
 from ldectl.nn.critics import NEIGHBOUR_REACH, ConcatCritic, LocalCritic, Lookahead, SetCritic
 from ldectl.nn.encoders import GATEncoder, MLPEncoder
+from ldectl.nn.seeding import seeded
 from ldectl.specs.experiment import LdeMaddpgSpec, MaddpgSpec
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
 
@@ -61,9 +62,7 @@ def build_member_networks(
     without touching the global RNG; without it, from the global RNG. Weights
     are drawn on the CPU, so a seed gives the same network on every device.
     """
-    with torch.random.fork_rng(devices=[], enabled=seed is not None):
-        if seed is not None:
-            torch.manual_seed(seed)
+    with seeded(seed):
         policy = build_policy(spec, drone, observation)
         critic_encoder = None if spec.shared_encoder else build_encoder(spec, observation, drone)
         dims, scale, hidden = drone.action_dims, drone.v_max, spec.critic_hidden

@@ -34,11 +34,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ldectl.algos.onpolicy import OnPolicyBase, build_actor_body, build_encoder, gradient_step, minibatches, seeded
+from ldectl.algos.onpolicy import OnPolicyBase, build_actor_body, build_encoder, gradient_step, minibatches
 from ldectl.algos.rollout import Rollout, gae, next_values
 from ldectl.algos.shaping import progress_shaping, shaping_enabled
 from ldectl.nn.actor import ActionSpace
 from ldectl.nn.policy_heads import GaussianPolicy, gaussian_entropy, gaussian_log_prob, sample_gaussian
+from ldectl.nn.seeding import seeded
 from ldectl.nn.values import CentralValue, LocalValue, ValueNorm
 from ldectl.sim.types import Observation
 from ldectl.specs.onpolicy import IppoSpec, _PpoSpec

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
 from typing import Any
 
 import torch
@@ -47,18 +46,6 @@ def build_actor_body(spec: _OnPolicySpec, observation: ObservationSpec) -> Actor
         extra = {"position_scale": observation.position_scale, "comm_radius": spec.comm_radius,
                  "self_messages": spec.self_messages}
     return ActorBody(build_encoder(spec, observation), spec.embed_dim, spec.actor_hidden, comm=comm, **extra)
-
-
-@contextmanager
-def seeded(seed: int | None) -> Iterator[None]:
-    """Draw initial weights from ``torch.manual_seed(seed)`` without touching the global RNG (no seed: the global RNG).
-
-    Weights are drawn on the CPU, so a seed gives the same networks on every device.
-    """
-    with torch.random.fork_rng(devices=[], enabled=seed is not None):
-        if seed is not None:
-            torch.manual_seed(seed)
-        yield
 
 
 def minibatches(count: int, parts: int, generator: torch.Generator, device: torch.device) -> Iterator[torch.Tensor]:

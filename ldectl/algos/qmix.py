@@ -20,6 +20,7 @@ from ldectl.nn.actor import ActionSpace
 from ldectl.nn.critics import NEIGHBOUR_REACH
 from ldectl.nn.discrete import VelocityTable
 from ldectl.nn.mixers import QMixer, VDNMixer
+from ldectl.nn.seeding import seeded
 from ldectl.nn.utilities import ActionLookahead, GreedyPolicy, UtilityNetwork, build_utility_encoder
 from ldectl.specs.scenario import DroneSpec, EpisodeSpec, ObservationSpec, ScenarioSpec
 from ldectl.specs.valuebased import QmixSpec, RomaSpec, VdnSpec
@@ -105,9 +106,7 @@ def build_qmix(
     """
     if num_agents < 1:
         raise ValueError(f"num_agents {num_agents} must be at least 1")
-    with torch.random.fork_rng(devices=[], enabled=seed is not None):
-        if seed is not None:
-            torch.manual_seed(seed)
+    with seeded(seed):
         policy = build_value_policy(spec, drone, observation, dt=dt)
         mixer = build_mixer(spec)
     return ValueDecomposition(

@@ -44,6 +44,7 @@ from ldectl.algos.qmix import build_encoder, build_lookahead, build_mixer, veloc
 from ldectl.algos.value_decomposition import SequenceBatch, ValueDecomposition
 from ldectl.nn.actor import ActionSpace
 from ldectl.nn.roles import Dissimilarity, RolePosterior, RoleSample, RoleUtility
+from ldectl.nn.seeding import seeded
 from ldectl.nn.utilities import GreedyPolicy
 from ldectl.sim.types import Observation
 from ldectl.specs.scenario import DroneSpec, ObservationSpec
@@ -153,9 +154,7 @@ def build_roma(
     """The ROMA learner of ``spec`` (see :func:`ldectl.algos.qmix.build_qmix` for ``seed``, ``num_agents`` and ``dt``)."""
     if num_agents < 1:
         raise ValueError(f"num_agents {num_agents} must be at least 1")
-    with torch.random.fork_rng(devices=[], enabled=seed is not None):
-        if seed is not None:
-            torch.manual_seed(seed)
+    with seeded(seed):
         policy = build_roma_policy(spec, drone, observation, dt=dt)
         mixer = build_mixer(spec)
         posterior = RolePosterior(spec.embed_dim, policy.table.shape[0], latent_dim=spec.latent_dim,
