@@ -145,6 +145,21 @@ def test_two_workers_share_a_study_without_running_a_trial_twice(tmp_path):
     assert len(runs) == 4 and len(set(names)) == 4
 
 
+def test_a_study_starts_with_the_learners_defaults_and_samples_a_default_outside_its_range(tmp_path):
+    space = dict(TINY_SPACE["space"], **{"algorithm.lr_critic": {"kind": "log_uniform", "low": 2e-3, "high": 1e-2}})
+    path = write_space(tmp_path, space=space, budget={"trials": 2, "frames_per_trial": 80})
+    status = run_local(TuneRequest(str(path), None, None, str(tmp_path / "reg"), "cpu"), jobs=1, should_stop=lambda: False)
+    base = base_experiment(load_space(path), "lde-maddpg", tmp_path)
+    first, second = sorted(status["trials"], key=lambda t: t["number"])
+    assert first["baseline"] and not second["baseline"]
+    assert first["params"]["algorithm.lr_actor"] == base.algorithm.lr_actor
+    assert first["params"]["algorithm.beta"] == base.algorithm.beta
+    assert first["params"]["algorithm.actor_hidden"] == base.algorithm.actor_hidden
+    assert base.algorithm.lr_critic < 2e-3 <= first["params"]["algorithm.lr_critic"]  # outside: sampled instead
+    again = run_local(TuneRequest(str(path), None, 3, str(tmp_path / "reg"), "cpu"), jobs=1, should_stop=lambda: False)
+    assert sum(t["baseline"] for t in again["trials"]) == 1  # a resumed study does not queue it twice
+
+
 def test_sampler_seeds_differ_by_worker_and_session_but_start_at_the_spaces_seed():
     assert sampler_seed(7, 0, 0) == 7
     seeds = {sampler_seed(7, started, worker) for started in (0, 1, 2, 5) for worker in range(4)}

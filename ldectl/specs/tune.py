@@ -135,6 +135,14 @@ class SamplerSpec(SpecModel):
     kind: Literal["tpe"] = Field(default="tpe", description="Tree-structured Parzen estimator.")
     seed: int = Field(default=0, ge=0, description="Seed of the sampler.")
     startup_trials: int = Field(default=5, ge=1, description="Random trials before TPE models the space (ours).")
+    baseline_first: bool = Field(
+        default=True,
+        description=(
+            "The study's first trial runs the base experiment's own values of the space's fields (the learner's "
+            "defaults), so the defaults are scored by the same protocol and the best trial is never below them "
+            "(ours). A default outside its distribution is sampled instead."
+        ),
+    )
 
 
 class TuneSpec(VersionedSpec):

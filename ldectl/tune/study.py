@@ -162,6 +162,44 @@ def is_stale(trial: FrozenTrial, registry: Registry) -> bool:
     return False
 
 
+def _inside(dist: BaseDistribution, value: Any) -> bool:
+    if isinstance(dist, CategoricalDistribution):
+        return _encode_choice(value) in dist.choices
+    if isinstance(dist, FloatDistribution | IntDistribution):
+        return isinstance(value, int | float) and not isinstance(value, bool) and dist.low <= value <= dist.high
+    return False
+
+
+def baseline_params(base: Any, space: dict[str, Distribution]) -> dict[str, Any]:
+    """The base experiment's own values of the space's fields that lie inside their distributions (Optuna's form)."""
+    data = base.model_dump(mode="json")
+    out: dict[str, Any] = {}
+    for path, dist in distributions(space).items():
+        value: Any = data
+        for part in path.split("."):
+            value = value.get(part) if isinstance(value, dict) else None
+        if _inside(dist, value):
+            out[path] = _encode_choice(value)
+    return out
+
+
+def enqueue_baseline(registry: Registry, study: optuna.Study, base: Any, space: dict[str, Distribution]) -> bool:
+    """Queue the baseline trial (:func:`baseline_params`) once per study, whichever worker gets here first; True when
+    this call queued it."""
+    path = study_dir(registry) / f"{study.study_name}.baseline"
+    if path.exists() or study.get_trials(deepcopy=False):  # queued already, or a study begun without one
+        return False
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+    except FileExistsError:
+        return False
+    params = baseline_params(base, space)
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(params))
+    study.enqueue_trial(params, user_attrs={"baseline": True})
+    return True
+
+
 def claim(registry: Registry, name: str, trial: FrozenTrial) -> bool:
     """Claim stale ``trial`` for this worker; False when another worker claimed it first."""
     folder = study_dir(registry) / f"{name}.claims"
@@ -202,13 +240,14 @@ def study_status(study: optuna.Study) -> StudyStatus:
         states[t.state.name.lower()] = states.get(t.state.name.lower(), 0) + 1
         rows.append({"number": t.number, "state": t.state.name.lower(), "value": t.value,
                      "params": decode_params(t.params), "run_id": t.user_attrs.get("run_id"),
-                     "label": trial_label(study.study_name, t.number), "worker": t.user_attrs.get("worker")})
+                     "label": trial_label(study.study_name, t.number), "worker": t.user_attrs.get("worker"),
+                     "baseline": bool(t.user_attrs.get("baseline"))})
     best = None
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     if complete:
         b = study.best_trial
         best = {"number": b.number, "value": b.value, "params": decode_params(b.params), "run_id": b.user_attrs.get("run_id"),
-                "scores": b.user_attrs.get("scores")}
+                "scores": b.user_attrs.get("scores"), "baseline": bool(b.user_attrs.get("baseline"))}
     return StudyStatus(study.study_name, states, best, rows)
 
 

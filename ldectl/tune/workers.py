@@ -26,7 +26,7 @@ from ldectl.errors import LdectlError
 from ldectl.specs.loading import load_file
 from ldectl.specs.tune import TuneSpec, applicable_space
 from ldectl.store.registry import Registry
-from ldectl.tune.study import claim, distributions, finished_count, is_stale, open_study, study_name, study_status
+from ldectl.tune.study import claim, distributions, enqueue_baseline, finished_count, is_stale, open_study, study_name, study_status
 from ldectl.tune.trial import base_experiment, run_trial
 
 logger = logging.getLogger(__name__)
@@ -74,6 +74,8 @@ def worker_loop(request: TuneRequest, should_stop: Callable[[], bool] = lambda: 
         study.set_user_attr("space", spec.name)
         study.set_user_attr("budget", {"trials": total, "frames_per_trial": spec.budget.frames_per_trial})
         study.set_user_attr("objective", spec.objective.model_dump(mode="json"))
+    if spec.sampler.baseline_first:
+        enqueue_baseline(registry, study, base, space)
     ran = 0
     while not should_stop():
         stale = [t for t in study.get_trials(deepcopy=False) if is_stale(t, registry)]
