@@ -26,7 +26,7 @@ objective:
   episodes: 100
   seed: 3000000
 budget:
-  trials: 16
+  trials: 8
   frames_per_trial: 75000
 pruning:
   pruner: median
