@@ -118,6 +118,20 @@ def test_trials_are_runs_of_the_registry_and_export_feeds_train_preset(tmp_path)
     assert invoke("tune", "status", "no-such-study", "--registry", str(reg)).exit_code == 5
 
 
+@pytest.mark.parametrize("path", sorted((REPO / "ldectl" / "library" / "presets").glob("*.yaml")), ids=lambda p: p.stem)
+def test_shipped_tuned_presets_set_their_values_and_record_their_study(path):
+    preset = yaml.safe_load(path.read_text())
+    spec = resolve_experiment(None, TrainOverrides(preset=path.stem))
+    assert spec.algorithm.kind == preset["algorithm"]
+    data = spec.model_dump(mode="json")
+    for dotted, value in preset["values"].items():
+        here = data
+        for part in dotted.split("."):
+            here = here[part]
+        assert here == value, dotted
+    assert preset["study"]["budget"]["frames_per_trial"] > 0 and preset["study"]["objective"]["scenarios"]
+
+
 def test_a_pruned_trial_stops_early_and_is_marked(tmp_path):
     spec = load_space(write_space(tmp_path))
     registry = Registry(tmp_path / "reg")
