@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -78,6 +79,20 @@ def test_shipped_spaces_validate_and_bad_paths_are_refused(tmp_path):
     bad = write_space(tmp_path, objective={"seed": 1_000_000})  # the held-out evaluation seeds
     result = invoke("validate", str(bad))
     assert result.exit_code == 3 and "overlap" in result.output
+
+
+def test_the_tuning_docs_quote_the_spec_defaults():
+    from ldectl.specs.tune import TuneSpec
+
+    rows = {line.split("|")[1].strip(" `"): line for line in (REPO / "docs" / "tuning.md").read_text().splitlines()
+            if line.startswith("| `")}
+    defaults = TuneSpec.model_validate({"name": "x", "space": {"algorithm.tau": {"kind": "uniform", "low": 0.0, "high": 1.0}}})
+    for section in ("budget", "pruning", "sampler", "objective"):
+        model = getattr(defaults, section)
+        quoted = re.findall(r"`(\w+)` \(([\d,]+)", rows[section])
+        assert quoted, section
+        for field, number in quoted:
+            assert int(number.replace(",", "")) == getattr(model, field), f"{section}.{field}"
 
 
 def test_each_learner_gets_the_fields_it_has():

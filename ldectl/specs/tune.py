@@ -105,7 +105,10 @@ class ObjectiveSpec(SpecModel):
 class BudgetSpec(SpecModel):
     """The same budget for every learner: how many trials, how many frames each."""
 
-    trials: int = Field(default=16, ge=1, le=10_000, description="Trials in the study (ours).")
+    trials: int = Field(
+        default=8, ge=1, le=10_000,
+        description="Trials in the study (ours: 8 of the default frames fit about an hour per learner on 2 CPU cores).",
+    )
     frames_per_trial: int = Field(
         default=75_000, ge=1,
         description=(
