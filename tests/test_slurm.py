@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from test_tune import TINY_SPACE
 from typer.testing import CliRunner
 
 from ldectl.cli.main import app
@@ -112,22 +113,10 @@ def test_slurm_array_requeues_a_terminated_job_and_finishes_every_cell(cluster, 
 
 
 TUNE_SPACE = {
-    "spec_version": 1,
+    **TINY_SPACE,
     "name": "slurm-tiny",
-    "base": {
-        "scenario": {"name": "tiny", "goal": [8.0, 8.0, 3.0], "airspace": {"low": [-20.0, -20.0, 0.0], "high": [30.0, 30.0, 20.0]},
-                     "episode": {"t_max": 2.0}},
-        "formation": "diamond-9",
-        "algorithm": {"kind": "lde-maddpg", "batch_size": 32, "buffer_size": 2000, "actor_hidden": [32], "critic_hidden": [32],
-                      "embed_dim": 16, "gat_layers": 1, "gat_heads": 1},
-        "training": {"num_envs": 8, "warmup_steps": 48, "updates_per_step": 0.5, "eval_every": 80, "eval_episodes": 4,
-                     "checkpoint_every": 80, "log_every": 80},
-        "device": "cpu",
-    },
     "space": {"algorithm.lr_actor": {"kind": "log_uniform", "low": 1e-4, "high": 1e-2}},
-    "objective": {"episodes": 4, "seed": 3_000_000},
     "budget": {"trials": 3, "frames_per_trial": 160},
-    "pruning": {"pruner": "none"},
     "resources": {"cpus": 1, "mem_gb": 2.0, "time_min": 10},
 }
 

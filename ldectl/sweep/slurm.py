@@ -65,6 +65,20 @@ except ImportError:  # without the cluster extra: only the local executor
     _DelayedSubmission = None
 
 
+def catch_stop_signals() -> tuple[list[int], Any]:
+    """Record SIGTERM and SIGUSR2 in the returned list instead of dying (the job checks it and stops cleanly), and
+    return the handler submitit had installed for SIGUSR2, its checkpoint-and-requeue."""
+    received: list[int] = []
+    requeue = signal.getsignal(signal.SIGUSR2)
+
+    def stop(signum: int, frame: Any) -> None:
+        received.append(signum)
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGUSR2, stop)
+    return received, requeue
+
+
 class SlurmCellJob(_Checkpointable):  # type: ignore[misc,valid-type]
     """A sweep job as submitit runs it: stops cleanly on SIGTERM/SIGUSR2, then checkpoints and requeues."""
 
@@ -72,14 +86,7 @@ class SlurmCellJob(_Checkpointable):  # type: ignore[misc,valid-type]
         self.job = job
 
     def __call__(self) -> dict[str, Any]:
-        received: list[int] = []
-        requeue = signal.getsignal(signal.SIGUSR2)  # submitit's checkpoint-and-requeue handler
-
-        def stop(signum: int, frame: Any) -> None:
-            received.append(signum)
-
-        signal.signal(signal.SIGTERM, stop)
-        signal.signal(signal.SIGUSR2, stop)
+        received, requeue = catch_stop_signals()
         outcome = run_job(self.job, should_stop=lambda: bool(received))
         if outcome.outcome == "interrupted" and received and callable(requeue):
             sys.stderr.write(f"ldectl: {self.job.label} checkpointed on signal {received[0]}; requeueing\n")

@@ -52,14 +52,7 @@ class SlurmTuneWorker(_Checkpointable):  # type: ignore[misc,valid-type]
         import torch
 
         torch.set_num_threads(self.threads)
-        received: list[int] = []
-        requeue = signal.getsignal(signal.SIGUSR2)  # submitit's checkpoint-and-requeue handler
-
-        def stop(signum: int, frame: Any) -> None:
-            received.append(signum)
-
-        signal.signal(signal.SIGTERM, stop)
-        signal.signal(signal.SIGUSR2, stop)
+        received, requeue = slurm.catch_stop_signals()
         ran = worker_loop(self.request, lambda: bool(received), int(os.environ.get("SLURM_ARRAY_TASK_ID", "0")))
         if received and callable(requeue):
             sys.stderr.write(f"ldectl: tuning worker stopped on signal {received[0]} after {ran} trials; requeueing\n")
