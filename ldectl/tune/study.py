@@ -7,6 +7,8 @@ name is ``<space name>-<learner>``, so one space tunes each learner in a
 study of its own with the same budget. Trials that a dead worker left
 ``RUNNING`` are *stale*; a worker claims one with an exclusive file under
 ``<registry>/tune/<study>.claims/`` before it resumes it, so no trial runs twice.
+The first worker of a fresh study queues the baseline trial (the learner's
+defaults) and leaves ``<registry>/tune/<study>.baseline``, so it is queued once.
 """
 
 from __future__ import annotations
