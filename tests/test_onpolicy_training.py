@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from damage import damage
+from damage import assert_damaged_run_exits_4, damage
 from typer.testing import CliRunner
 
 from ldectl.cli.main import app
@@ -269,10 +269,4 @@ def test_the_paper_preset_is_refused_for_learners_the_paper_gives_no_hyperparame
 def test_a_damaged_checkpoint_exits_4_for_eval_and_resume(tmp_path):
     registry = str(tmp_path / "registry")
     payload = train_json(tmp_path, registry, "mappo")
-    run = Registry(registry).get(payload["run_id"])
-    for path in {run.resolve_checkpoint("best"), run.resolve_checkpoint("last")}:
-        damage(path)
-    damaged = invoke("eval", payload["run_id"], "--episodes", "2", "--registry", registry)
-    assert damaged.exit_code == 4 and damaged.stderr.startswith("Error: ")
-    resumed = invoke("train", "--resume", payload["run_id"], "--steps", "480", "--registry", registry)
-    assert resumed.exit_code == 4 and resumed.stderr.startswith("Error: ")
+    assert_damaged_run_exits_4(invoke, registry, payload["run_id"], resume_steps=480)

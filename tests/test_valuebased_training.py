@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from damage import damage
+from damage import assert_damaged_run_exits_4
 from typer.testing import CliRunner
 
 from ldectl.cli.main import app
@@ -213,13 +213,7 @@ def test_train_eval_and_compare_through_the_commands(tmp_path, kind):
 def test_a_damaged_checkpoint_exits_4_for_eval_and_resume(tmp_path):
     registry = str(tmp_path / "registry")
     payload = json.loads(invoke("train", "--config", str(config(tmp_path, "qmix")), "--registry", registry, "--json").stdout)
-    run = Registry(registry).get(payload["run_id"])
-    for path in {run.resolve_checkpoint("best"), run.resolve_checkpoint("last")}:
-        damage(path)
-    damaged = invoke("eval", payload["run_id"], "--episodes", "2", "--registry", registry)
-    assert damaged.exit_code == 4 and damaged.stderr.startswith("Error: ")
-    resumed = invoke("train", "--resume", payload["run_id"], "--steps", "240", "--registry", registry)
-    assert resumed.exit_code == 4 and resumed.stderr.startswith("Error: ")
+    assert_damaged_run_exits_4(invoke, registry, payload["run_id"], resume_steps=240)
 
 
 def test_bench_train_times_a_value_learner(tmp_path):
